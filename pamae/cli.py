@@ -1,0 +1,56 @@
+"""The `pamae` command: one subcommand per workflow step, so every step runs without Snakemake.
+
+Each step lives in its own module exposing `add_arguments(parser)` and `run(args)`; the module
+is imported only when its subcommand runs, so `pamae label` does not pay for importing torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "collect": ("pamae.data.collect", "run a task's scripted expert and store successful demos"),
+    "render": ("pamae.data.render", "render camera images for every frame of a demo store"),
+    "label": ("pamae.data.labels", "rule-based phase labels for a demo store"),
+    "data-summary": ("pamae.data.summary", "per-task table of demos and phase labels"),
+    "contact-sheet": ("pamae.data.contact_sheet", "figure of key frames of one demo per task"),
+    "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),
+    "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
+}
+
+# errors a user can fix from the message alone: print it, no traceback
+USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, KeyError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pamae", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = build_parser()
+    if not argv or argv[0] not in COMMANDS:
+        top.parse_args(argv[:1] or ["--help"])
+        return 2
+    name, rest = argv[0], argv[1:]
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"pamae {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        module.run(args)
+    except USER_ERRORS as err:
+        message = err.args[0] if isinstance(err, KeyError) and err.args else err
+        print(f"pamae {name}: error: {message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""`pamae collect`: run a task's scripted expert on consecutive seeds, keep the successes.
+
+No rendering happens here; `pamae render` fills the images from the stored sim states.
+Episode k is tried on seed `--seed + attempt`; collection stops after `--episodes` successes
+or fails (writing nothing) after `--max-attempts` tries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+from importlib.metadata import version
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from pamae.data.store import write_store
+from pamae.sim import panda_osc_config
+from pamae.tasks import TASK_IDS, get_task, make_env
+from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
+
+
+def package_versions() -> dict[str, str]:
+    names = ("pamae", "robosuite", "mujoco", "numpy", "pyarrow", "torch")
+    found = {}
+    for name in names:
+        try:
+            found[name] = version(name)
+        except Exception:  # noqa: BLE001 - a missing optional package is simply not recorded
+            continue
+    found["python"] = platform.python_version()
+    return found
+
+
+def collection_env_kwargs() -> dict:
+    """Everything `robosuite.make(env_name, **kwargs)` needs to rebuild the collection env."""
+    return {"robots": "Panda", "controller_configs": panda_osc_config()}
+
+
+def records_to_tables(
+    records: list[EpisodeRecord], task_index: int, fps: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Frames and episodes tables in the store's column names."""
+    frame_parts, episode_rows, start = [], [], 0
+    for episode_index, rec in enumerate(records):
+        n = rec.length
+        frame_parts.append(
+            pd.DataFrame(
+                {
+                    "index": np.arange(start, start + n, dtype=np.int64),
+                    "episode_index": np.full(n, episode_index, dtype=np.int64),
+                    "frame_index": np.arange(n, dtype=np.int64),
+                    "timestamp": (np.arange(n) / fps).astype(np.float32),
+                    "task_index": np.full(n, task_index, dtype=np.int64),
+                    "observation.state": list(np.asarray(rec.robot_states, dtype=np.float32)),
+                    "action": list(np.asarray(rec.actions, dtype=np.float32)),
+                    "sim_state": list(np.asarray(rec.sim_states, dtype=np.float64)),
+                    "observation.eef_pos": list(np.asarray(rec.eef_pos, dtype=np.float32)),
+                    "observation.gripper": np.asarray(rec.gripper, dtype=np.float32),
+                    "expert_stage": np.asarray(rec.stages, dtype=np.int64),
+                }
+            )
+        )
+        episode_rows.append(
+            {
+                "episode_index": episode_index,
+                "length": n,
+                "seed": rec.seed,
+                "success": rec.success,
+                "instruction": rec.instruction,
+                "task_index": task_index,
+                "model_file": rec.model_file,
+                "ep_meta": json.dumps(rec.ep_meta, sort_keys=True),
+                "dataset_from_index": start,
+                "dataset_to_index": start + n,
+                "mujoco_warnings": rec.mujoco_warnings,
+            }
+        )
+        start += n
+    return pd.concat(frame_parts, ignore_index=True), pd.DataFrame(episode_rows)
+
+
+def collect(
+    task_id: str,
+    episodes: int,
+    seed: int,
+    out: Path,
+    max_attempts: int | None = None,
+    overwrite: bool = False,
+    show_progress: bool = True,
+) -> dict:
+    """Collect `episodes` successful expert demos of `task_id` into the store at `out`."""
+    spec = get_task(task_id)
+    if episodes <= 0:
+        raise ValueError(f"--episodes must be positive, got {episodes}")
+    max_attempts = max_attempts or math.ceil(2 * episodes)
+    if max_attempts < episodes:
+        raise ValueError(f"--max-attempts ({max_attempts}) is smaller than --episodes ({episodes})")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    env_kwargs = collection_env_kwargs()
+    env = make_env(task_id, **env_kwargs)
+    expert = spec.expert_cls(env)
+    records: list[EpisodeRecord] = []
+    attempts = 0
+    with tqdm(total=episodes, desc=f"collect {task_id}", disable=not show_progress) as bar:
+        while len(records) < episodes and attempts < max_attempts:
+            record = run_expert_episode(env, expert, seed + attempts)
+            attempts += 1
+            if record.success:
+                records.append(record)
+                bar.update(1)
+            bar.set_postfix(attempts=attempts)
+    env.close()
+    if len(records) < episodes:
+        raise RuntimeError(
+            f"{task_id}: the expert succeeded on only {len(records)} of {attempts} attempts "
+            f"(seeds {seed}..{seed + attempts - 1}); needed {episodes}. Nothing was written."
+        )
+    fps = int(env.control_freq)
+    frames, episode_table = records_to_tables(records, TASK_IDS.index(task_id), fps)
+    info = {
+        "fps": fps,
+        "robot_type": "panda",
+        "task": task_id,
+        "tasks": {str(TASK_IDS.index(task_id)): task_id},
+        "env_args": {"env_name": spec.env_name, "env_kwargs": env_kwargs},
+        "expert": {"attempts": attempts, "successes": len(records), "first_seed": seed},
+        "versions": package_versions(),
+    }
+    write_store(out, info, episode_table, frames, overwrite=overwrite)
+    return info
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help=f"one of {', '.join(TASK_IDS)}")
+    parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
+    parser.add_argument("--seed", type=int, required=True, help="seed of the first attempt")
+    parser.add_argument("--out", type=Path, required=True, help="store directory to create")
+    parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many (default 2N)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def run(args: argparse.Namespace) -> None:
+    info = collect(args.task, args.episodes, args.seed, args.out, args.max_attempts, args.overwrite)
+    expert = info["expert"]
+    print(
+        f"{args.task}: kept {expert['successes']} episodes from {expert['attempts']} attempts "
+        f"({100 * expert['successes'] / expert['attempts']:.1f}% expert success) -> {args.out}"
+    )

@@ -1,0 +1,129 @@
+"""`pamae label`: the paper's rule-based coarse phase labels (Sec. III-C, DESIGN.md §5).
+
+    dg_t = g_t - g_{t-1},  v_t = ||p_t - p_{t-1}||
+    t_c = min{t : dg_t < -delta_g}                       contact onset (gripper closes)
+    t_m = min{t > t_c : v_t > delta_v and g_t < delta_c}  transport onset (moving, closed)
+    y_t = 0 for t < t_c, 1 for t_c <= t < t_m, 2 for t >= t_m
+
+Multi-grasp tasks (drawer, lid) restart the rule when the gripper re-opens (dg_t > delta_g)
+*and another grasp follows*, so each grasp segment gets its own 0-1-2; after the last grasp
+the paper's single-segment rule holds and the release and retreat stay in phase 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pamae.data.store import atomic_file, read_store
+
+PHASES = (0, 1, 2)
+
+
+def phase_labels(
+    gripper: np.ndarray, eef_pos: np.ndarray, delta_g: float, delta_v: float, delta_c: float
+) -> np.ndarray:
+    """Coarse phase y_t in {0, 1, 2} for one episode's g_t (T,) and eef positions p_t (T, 3)."""
+    g = np.asarray(gripper, dtype=np.float64)
+    p = np.asarray(eef_pos, dtype=np.float64)
+    if g.ndim != 1 or p.shape != (len(g), 3):
+        raise ValueError(f"expected gripper (T,) and eef_pos (T, 3), got {g.shape} and {p.shape}")
+    dg = np.diff(g, prepend=g[:1])
+    v = np.linalg.norm(np.diff(p, axis=0, prepend=p[:1]), axis=1)
+    closing = dg < -delta_g
+    opening = dg > delta_g
+    # closing_after[t]: does the gripper close again at some step > t?
+    closing_after = np.zeros(len(g), dtype=bool)
+    closing_after[:-1] = np.flip(np.logical_or.accumulate(np.flip(closing[1:])))
+    labels = np.zeros(len(g), dtype=np.int8)
+    phase = 0
+    for t in range(len(g)):
+        if phase == 0 and closing[t]:
+            phase = 1
+        elif phase == 1 and v[t] > delta_v and g[t] < delta_c:
+            phase = 2
+        elif phase > 0 and opening[t] and closing_after[t]:
+            phase = 0
+        labels[t] = phase
+    return labels
+
+
+def label_store(frames: pd.DataFrame, delta_g: float, delta_v: float, delta_c: float) -> pd.DataFrame:
+    """Labels for every frame of a store, keyed by (episode_index, frame_index)."""
+    parts = []
+    for _, episode in frames.groupby("episode_index", sort=True):
+        phase = phase_labels(
+            episode["observation.gripper"].to_numpy(),
+            np.stack(episode["observation.eef_pos"].to_numpy()),
+            delta_g,
+            delta_v,
+            delta_c,
+        )
+        parts.append(
+            pd.DataFrame(
+                {
+                    "episode_index": episode["episode_index"].to_numpy(np.int64),
+                    "frame_index": episode["frame_index"].to_numpy(np.int64),
+                    "phase": phase,
+                    "expert_stage": episode["expert_stage"].to_numpy(np.int64),
+                }
+            )
+        )
+    return pd.concat(parts, ignore_index=True)
+
+
+def expert_agreement(labels: pd.DataFrame, stage_phases: tuple[int, ...]) -> float:
+    """Fraction of frames whose rule label equals the coarse phase of the expert's own stage."""
+    if not stage_phases:
+        return float("nan")
+    expected = np.asarray(stage_phases)[labels["expert_stage"].to_numpy()]
+    return float(np.mean(expected == labels["phase"].to_numpy()))
+
+
+def write_labels(labels: pd.DataFrame, out: Path, overwrite: bool = False) -> None:
+    """Write the label table atomically (a temporary file renamed into place)."""
+    with atomic_file(out, overwrite=overwrite) as tmp:
+        pq.write_table(pa.Table.from_pandas(labels, preserve_index=False), tmp)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
+    parser.add_argument("--out", type=Path, required=True, help="labels parquet file to create")
+    parser.add_argument("--config", type=Path, default=None, help="read thresholds from this config")
+    parser.add_argument("--delta-g", type=float, default=None, help="gripper-closing threshold")
+    parser.add_argument("--delta-v", type=float, default=None, help="eef speed threshold (m/step)")
+    parser.add_argument("--delta-c", type=float, default=None, help="closed-gripper threshold on g_t")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def thresholds(args: argparse.Namespace) -> dict[str, float]:
+    """Thresholds from the flags, falling back to the config file's phase_labels block."""
+    from pamae.config import DEFAULT_CONFIG, load_config
+
+    given = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
+    if any(value is None for value in given.values()):
+        defaults = load_config(args.config or DEFAULT_CONFIG)["phase_labels"]
+        given = {key: defaults[key] if value is None else value for key, value in given.items()}
+    return given
+
+
+def run(args: argparse.Namespace) -> None:
+    from pamae.tasks import get_task
+
+    if args.out.exists() and not args.overwrite:
+        raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
+    store = read_store(args.demos)
+    labels = label_store(store.frames, **thresholds(args))
+    write_labels(labels, args.out, overwrite=args.overwrite)
+    agreement = expert_agreement(labels, get_task(store.info["task"]).expert_cls.stage_phases)
+    shares = labels["phase"].value_counts(normalize=True).reindex(PHASES, fill_value=0.0)
+    print(
+        f"labeled {len(labels)} frames -> {args.out}; phase shares "
+        + " / ".join(f"{share:.2f}" for share in shares)
+        + f"; agreement with expert stages {agreement:.3f}"
+    )

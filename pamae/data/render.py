@@ -1,0 +1,99 @@
+"""`pamae render`: re-create every frame's camera images from its stored sim state.
+
+robomimic's states-to-obs idea: collection stores MuJoCo states, this step turns them into
+PNG images of any size, so images can be re-rendered at another size without re-collecting.
+Each episode is rebuilt from its own MJCF (`model_file`) and `ep_meta`, which also restores
+fixture placements that the flattened state does not hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from PIL import Image
+from tqdm import tqdm
+
+import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
+from pamae.data.store import CAMERA_OF_KEY, IMAGE_KEYS, Store, read_store, write_store
+from pamae.sim import robosuite
+from pamae.tasks.base import PamaeTask
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an RGB uint8 image (fast compression: rendering dominates anyway)."""
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG", compress_level=1)
+    return buffer.getvalue()
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def restore_episode(env: PamaeTask, episode: pd.Series) -> None:
+    """Load an episode's scene exactly as collected (model file + episode meta)."""
+    env.set_ep_meta(json.loads(episode["ep_meta"]))
+    env.reset_from_xml_string(episode["model_file"])
+
+
+def render_frames(env: PamaeTask, sim_states: list[np.ndarray]) -> dict[str, list[bytes]]:
+    """PNG bytes per image key for each sim state, in order."""
+    images: dict[str, list[bytes]] = {key: [] for key in IMAGE_KEYS}
+    for state in sim_states:
+        env.sim.set_state_from_flattened(np.asarray(state))
+        env.sim.forward()
+        views = env.render_cameras()
+        for key in IMAGE_KEYS:
+            images[key].append(encode_png(views[CAMERA_OF_KEY[key]]))
+    return images
+
+
+def render_store(
+    demos: Path, out: Path, size: int, overwrite: bool = False, show_progress: bool = True
+) -> Store:
+    """Write a copy of the store at `demos` with both camera images at `size` x `size`."""
+    if size < 16:
+        raise ValueError(f"--size must be at least 16 pixels, got {size}")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    store = read_store(demos)
+    env_args = store.info["env_args"]
+    env = robosuite.make(
+        env_args["env_name"], **env_args["env_kwargs"], has_offscreen_renderer=True, camera_size=size
+    )
+    frames = store.frames.copy()
+    columns: dict[str, list[bytes]] = {key: [] for key in IMAGE_KEYS}
+    total = len(frames)
+    with tqdm(total=total, desc=f"render {demos.name}", unit="frame", disable=not show_progress) as bar:
+        for _, episode in store.episodes.iterrows():
+            restore_episode(env, episode)
+            episode_frames = frames.iloc[episode["dataset_from_index"] : episode["dataset_to_index"]]
+            rendered = render_frames(env, episode_frames["sim_state"].to_list())
+            for key in IMAGE_KEYS:
+                columns[key].extend(rendered[key])
+            bar.update(len(episode_frames))
+    env.close()
+    for key in IMAGE_KEYS:
+        frames[key] = columns[key]
+    info = dict(store.info)
+    info["image_size"] = size
+    write_store(out, info, store.episodes, frames, overwrite=overwrite)
+    return read_store(out)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
+    parser.add_argument("--out", type=Path, required=True, help="rendered store directory to create")
+    parser.add_argument("--size", type=int, required=True, help="image height = width in pixels")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def run(args: argparse.Namespace) -> None:
+    store = render_store(args.demos, args.out, args.size, args.overwrite)
+    print(f"rendered {len(store.frames)} frames x 2 cameras at {args.size} px -> {args.out}")

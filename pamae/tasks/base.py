@@ -1,0 +1,204 @@
+"""What every PAMAE task shares: the robot, the table, seeding, replayable resets, rendering.
+
+A task subclasses `PamaeTask` and fills in four hooks:
+
+- `_build_objects()` returns the MuJoCo objects/fixtures (called once per model load);
+- `_sample_episode(rng)` draws the per-episode choices that are not part of the MuJoCo state
+  (which object is the target, fixture placements, the instruction) and returns them as a
+  JSON-able dict, kept as robosuite's `ep_meta`;
+- `_apply_episode(meta, rng)` puts the scene in that episode's initial state (object poses,
+  fixture `body_pos`, joint angles);
+- `_check_success()`.
+
+Seeds: `reset_episode(seed)` reseeds the env's generator *in place* (placement samplers hold a
+reference to it) and resets, so an episode is a pure function of its seed. Replays go through
+`reset_from_xml_string`, which sets `deterministic_reset`; then nothing is re-drawn and the
+recorded `ep_meta` (set with `set_ep_meta` beforehand) is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from typing import Any, ClassVar
+
+import numpy as np
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.transform_utils import mat2quat
+
+from pamae.sim import panda_osc_config
+
+CAMERAS = ("agentview", "robot0_eye_in_hand")
+GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
+
+
+class PamaeTask(ManipulationEnv):
+    """Base class of the five multi-stage tasks (one Panda, OSC_POSE delta, 20 Hz)."""
+
+    task_id: ClassVar[str] = ""
+    short_name: ClassVar[str] = ""
+    default_horizon: ClassVar[int] = 400
+    table_full_size: ClassVar[tuple[float, float, float]] = (0.8, 0.8, 0.05)
+    table_offset: ClassVar[tuple[float, float, float]] = (0.0, 0.0, 0.8)
+
+    def __init__(
+        self,
+        robots: str = "Panda",
+        controller_configs: dict | None = None,
+        camera_names: tuple[str, ...] | list[str] = CAMERAS,
+        camera_size: int = 84,
+        use_camera_obs: bool = False,
+        has_offscreen_renderer: bool | None = None,
+        horizon: int | None = None,
+        ignore_done: bool = True,
+        hard_reset: bool = False,
+        seed: int = 0,
+        **kwargs: Any,
+    ) -> None:
+        self.camera_size = int(camera_size)
+        self._episode_rng_seed = seed
+        if has_offscreen_renderer is None:
+            has_offscreen_renderer = use_camera_obs
+        super().__init__(
+            robots=robots,
+            controller_configs=controller_configs or panda_osc_config(),
+            camera_names=list(camera_names),
+            camera_heights=self.camera_size,
+            camera_widths=self.camera_size,
+            use_camera_obs=use_camera_obs,
+            has_renderer=False,
+            has_offscreen_renderer=has_offscreen_renderer,
+            horizon=horizon or self.default_horizon,
+            ignore_done=ignore_done,
+            hard_reset=hard_reset,
+            renderer="mujoco",
+            seed=seed,
+            **kwargs,
+        )
+        if self.action_dim != 7:
+            raise RuntimeError(f"{type(self).__name__}: expected a 7-D action, got {self.action_dim}")
+
+    # ----- hooks for subclasses -------------------------------------------------------------
+    def _build_objects(self) -> list:
+        """MuJoCo objects (robosuite MujocoObject) placed on the table."""
+        raise NotImplementedError
+
+    def _sample_episode(self, rng: np.random.Generator) -> dict:
+        """Per-episode choices outside the MuJoCo state; must include "instruction"."""
+        raise NotImplementedError
+
+    def _apply_episode(self, meta: dict, rng: np.random.Generator) -> None:
+        """Set the initial scene of the episode described by `meta`."""
+        raise NotImplementedError
+
+    def _check_success(self) -> bool:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def stage_hint(self) -> dict:
+        """Extra per-step facts that a task wants logged (optional)."""
+        return {}
+
+    # ----- robosuite plumbing ---------------------------------------------------------------
+    def _load_model(self) -> None:
+        super()._load_model()
+        robot_model = self.robots[0].robot_model
+        robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](self.table_full_size[0]))
+        arena = TableArena(table_full_size=self.table_full_size, table_offset=self.table_offset)
+        arena.set_origin([0, 0, 0])
+        self.objects = self._build_objects()
+        self.model = ManipulationTask(
+            mujoco_arena=arena,
+            mujoco_robots=[robot.robot_model for robot in self.robots],
+            mujoco_objects=self.objects,
+        )
+
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        if not self.deterministic_reset:
+            self._ep_meta = self._sample_episode(self.rng)
+            if "instruction" not in self._ep_meta:
+                raise KeyError(f"{type(self).__name__}._sample_episode must set 'instruction'")
+            json.dumps(self._ep_meta)  # fail early if the meta cannot be stored
+            self._apply_episode(self._ep_meta, self.rng)
+        self.sim.forward()
+
+    def edit_model_xml(self, xml_str: str) -> str:
+        """Cheap software rendering: no MSAA, small shadow maps, no reflections, tight buffer."""
+        xml_str = super().edit_model_xml(xml_str)
+        root = ET.fromstring(xml_str)
+        visual = root.find("visual")
+        if visual is None:
+            visual = ET.SubElement(root, "visual")
+        quality = visual.find("quality")
+        if quality is None:
+            quality = ET.SubElement(visual, "quality")
+        quality.set("offsamples", "0")
+        quality.set("shadowsize", "1024")
+        global_ = visual.find("global")
+        if global_ is None:
+            global_ = ET.SubElement(visual, "global")
+        size = str(max(self.camera_size, 64))
+        global_.set("offwidth", size)
+        global_.set("offheight", size)
+        for material in root.iter("material"):
+            material.set("reflectance", "0")
+        return ET.tostring(root, encoding="unicode")
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        self._finger_qpos_idx = list(self.robots[0]._ref_gripper_joint_pos_indexes["right"])
+
+    # ----- public API used by experts, collection and evaluation ---------------------------
+    def reset_episode(self, seed: int) -> dict:
+        """Reset to the initial state of episode `seed` (a pure function of the seed)."""
+        fresh = np.random.default_rng(int(seed))
+        self.rng.bit_generator.state = fresh.bit_generator.state
+        self._episode_rng_seed = int(seed)
+        return self.reset()
+
+    @property
+    def instruction(self) -> str:
+        return str(self._ep_meta["instruction"])
+
+    def gripper_opening(self) -> float:
+        """g_t = clip((q1 - q2) / 0.08, 0, 1): 1 fully open, 0 closed (paper Sec. III-C)."""
+        q1, q2 = self.sim.data.qpos[self._finger_qpos_idx]
+        return float(np.clip((q1 - q2) / GRIPPER_FULL_OPEN, 0.0, 1.0))
+
+    def eef_pos_world(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xpos[self.robots[0].eef_site_id["right"]])
+
+    def eef_mat_world(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xmat[self.robots[0].eef_site_id["right"]]).reshape(3, 3)
+
+    def robot_state(self) -> np.ndarray:
+        """Proprioceptive state s_t: eef pos (3), eef quat xyzw (4), finger qpos (2)."""
+        quat = mat2quat(self.eef_mat_world())
+        fingers = self.sim.data.qpos[self._finger_qpos_idx]
+        return np.concatenate([self.eef_pos_world(), quat, fingers]).astype(np.float32)
+
+    def is_grasping(self, obj) -> bool:
+        return bool(self._check_grasp(gripper=self.robots[0].gripper, object_geoms=obj))
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(name)])
+
+    def body_quat(self, name: str) -> np.ndarray:
+        """World orientation of a body as a wxyz quaternion (MuJoCo order)."""
+        return np.array(self.sim.data.body_xquat[self.sim.model.body_name2id(name)])
+
+    def body_mat(self, name: str) -> np.ndarray:
+        return np.array(self.sim.data.body_xmat[self.sim.model.body_name2id(name)]).reshape(3, 3)
+
+    def render_cameras(self) -> dict[str, np.ndarray]:
+        """Upright RGB images (H, W, 3) uint8 from both cameras at `camera_size`."""
+        images = {}
+        for cam in self.camera_names:
+            image = self.sim.render(camera_name=cam, width=self.camera_size, height=self.camera_size)
+            images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
+        return images
+
+    def reward(self, action=None) -> float:
+        return float(self._check_success())

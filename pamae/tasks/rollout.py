@@ -1,0 +1,69 @@
+"""Run a scripted expert for one seeded episode and record what the store keeps.
+
+Frame t holds the state *before* action t is applied (sim_state, robot state, eef position,
+gripper opening g_t, the expert's stage) and action t itself, as LeRobot frames do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.expert import ScriptedExpert
+
+
+@dataclass
+class EpisodeRecord:
+    seed: int
+    instruction: str
+    ep_meta: dict
+    model_file: str
+    success: bool
+    sim_states: list[np.ndarray] = field(default_factory=list)
+    robot_states: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    eef_pos: list[np.ndarray] = field(default_factory=list)
+    gripper: list[float] = field(default_factory=list)
+    stages: list[int] = field(default_factory=list)
+    mujoco_warnings: int = 0
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+def mujoco_warning_count(env: PamaeTask) -> int:
+    """Total MuJoCo warnings raised so far in this sim (contact overflow, bad qacc, ...)."""
+    return int(sum(w.number for w in env.sim.data._data.warning))
+
+
+def run_expert_episode(
+    env: PamaeTask, expert: ScriptedExpert, seed: int, max_steps: int | None = None
+) -> EpisodeRecord:
+    """Reset to `seed`, let the expert act until success or `max_steps`, record every frame."""
+    env.reset_episode(seed)
+    expert.reset()
+    warnings_before = mujoco_warning_count(env)
+    record = EpisodeRecord(
+        seed=int(seed),
+        instruction=env.instruction,
+        ep_meta=env.get_ep_meta(),
+        model_file=env.sim.model.get_xml(),
+        success=False,
+    )
+    for _ in range(max_steps or env.horizon):
+        record.sim_states.append(np.array(env.sim.get_state().flatten()))
+        record.robot_states.append(env.robot_state())
+        record.eef_pos.append(env.eef_pos_world())
+        record.gripper.append(env.gripper_opening())
+        action = expert.act()
+        record.stages.append(expert.stage)
+        record.actions.append(np.asarray(action, dtype=np.float32))
+        env.step(action)
+        if env._check_success():
+            record.success = True
+            break
+    record.mujoco_warnings = mujoco_warning_count(env) - warnings_before
+    return record

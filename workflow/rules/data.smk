@@ -1,0 +1,87 @@
+# Demonstrations: collect (expert, no rendering) -> render (images) -> label (phases).
+
+
+rule collect:
+    input:
+        task_code("tasks/rollout.py", "data/collect.py", "data/store.py"),
+    output:
+        directory(f"{RESULTS}/demos/{{task}}"),
+    params:
+        episodes=SCALE_CFG["data"]["demos_per_task"],
+        seed=SCALE_CFG["data"]["demo_seed_start"],
+        max_attempts=int(SCALE_CFG["data"]["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
+    conda:
+        CONDA_ENV
+    log:
+        f"{RESULTS}/logs/collect/{{task}}.log",
+    shell:
+        "pamae collect --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
+        " --max-attempts {params.max_attempts} --out {output} --overwrite > {log} 2>&1"
+
+
+rule render:
+    input:
+        demos=f"{RESULTS}/demos/{{task}}",
+        code=task_code("data/render.py", "data/store.py"),
+    output:
+        directory(f"{RESULTS}/rendered/{{task}}"),
+    params:
+        size=SCALE_CFG["data"]["image_size"],
+    conda:
+        CONDA_ENV
+    log:
+        f"{RESULTS}/logs/render/{{task}}.log",
+    shell:
+        "pamae render --demos {input.demos} --out {output} --size {params.size} --overwrite > {log} 2>&1"
+
+
+rule label:
+    input:
+        demos=f"{RESULTS}/demos/{{task}}",
+        code=code("data/labels.py", "data/store.py"),
+    output:
+        f"{RESULTS}/labels/{{task}}.parquet",
+    params:
+        delta_g=config["phase_labels"]["delta_g"],
+        delta_v=config["phase_labels"]["delta_v"],
+        delta_c=config["phase_labels"]["delta_c"],
+    conda:
+        CONDA_ENV
+    log:
+        f"{RESULTS}/logs/label/{{task}}.log",
+    shell:
+        "pamae label --demos {input.demos} --out {output} --delta-g {params.delta_g}"
+        " --delta-v {params.delta_v} --delta-c {params.delta_c} --overwrite > {log} 2>&1"
+
+
+rule data_summary:
+    input:
+        demos=expand(f"{RESULTS}/demos/{{task}}", task=TASKS),
+        labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
+        code=code("data/summary.py"),
+    output:
+        "reports/data_summary.csv",
+    params:
+        scale=SCALE,
+    conda:
+        CONDA_ENV
+    log:
+        f"{RESULTS}/logs/data_summary.log",
+    shell:
+        "pamae data-summary --demos {input.demos} --labels {input.labels} --scale {params.scale}"
+        " --out {output} > {log} 2>&1"
+
+
+rule contact_sheet:
+    input:
+        demos=expand(f"{RESULTS}/demos/{{task}}", task=TASKS),
+        labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
+        code=code("data/contact_sheet.py", "data/render.py"),
+    output:
+        "reports/figures/tasks.png",
+    conda:
+        CONDA_ENV
+    log:
+        f"{RESULTS}/logs/contact_sheet.log",
+    shell:
+        "pamae contact-sheet --demos {input.demos} --labels {input.labels} --out {output} > {log} 2>&1"
