@@ -1,0 +1,201 @@
+"""`pamae eval`: seeded closed-loop rollouts of one policy on one task (DESIGN.md §9).
+
+Trial i of training seed s starts from the env seed `eval_seed_start + s * trials + i`: disjoint
+from the demo seeds, and the same for every method, so methods are compared on paired states.
+The policy predicts an action chunk of H steps, the first E are executed, then it re-plans;
+camera images are rendered only at re-plan steps and only for a policy that needs them. An
+episode ends at success or at the task's time limit. A simulator failure ends that episode as
+a failure with its reason recorded; it does not stop the job.
+
+Outputs (Parquet, written atomically):
+    --out          one row per episode: task, seed, trial, env_seed, success, steps, failure
+    --routing-out  one row per chunk: episode keys, chunk index, start step, router weights
+                   averaged over flow steps, dominant expert, g_t, eef position and the
+                   post-hoc phase label at the chunk's first step (same labeler as training)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from pamae.data.labels import phase_labels
+from pamae.data.store import atomic_file
+from pamae.tasks import get_task, make_env
+from pamae.tasks.base import PamaeTask
+
+
+class ChunkPolicy(Protocol):
+    """What evaluation needs of a policy (pamae.models.policy.Policy satisfies it)."""
+
+    needs_images: bool
+    image_size: int
+
+    def reset(self, seed: int = 0) -> None: ...
+
+    def predict_chunk(self, obs: dict, history: dict) -> tuple[np.ndarray, dict | None]: ...
+
+
+@dataclass
+class EpisodeLog:
+    success: bool = False
+    steps: int = 0
+    failure: str = ""
+    gripper: list[float] = field(default_factory=list)
+    eef_pos: list[np.ndarray] = field(default_factory=list)
+    chunks: list[dict] = field(default_factory=list)
+
+
+def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
+    obs = {"state": env.robot_state(), "instruction": env.instruction}
+    if policy.needs_images:
+        views = env.render_cameras()
+        obs["agentview"], obs["wrist"] = views["agentview"], views["robot0_eye_in_hand"]
+    return obs
+
+
+def run_episode(
+    env: PamaeTask, policy: ChunkPolicy, env_seed: int, execute: int, max_steps: int
+) -> EpisodeLog:
+    """One closed-loop episode with chunked execution and re-planning."""
+    log = EpisodeLog()
+    env.reset_episode(env_seed)
+    policy.reset(seed=env_seed)
+    prev_action: np.ndarray | None = None
+    prev_gripper: float | None = None
+    try:
+        while log.steps < max_steps and not log.success:
+            gripper = env.gripper_opening()
+            history = {
+                "t": log.steps,
+                "prev_action": prev_action,
+                "prev_gripper": prev_gripper,
+                "gripper": gripper,
+            }
+            actions, routing = policy.predict_chunk(observe(env, policy), history)
+            log.chunks.append({"start_step": log.steps, "routing": routing})
+            for action in np.asarray(actions)[:execute]:
+                log.gripper.append(env.gripper_opening())
+                log.eef_pos.append(env.eef_pos_world())
+                prev_gripper = log.gripper[-1]
+                env.step(np.asarray(action, dtype=np.float64))
+                prev_action = np.asarray(action, dtype=np.float32)
+                log.steps += 1
+                if env._check_success():
+                    log.success = True
+                    break
+                if log.steps >= max_steps:
+                    break
+            if not np.all(np.isfinite(env.sim.data.qpos)):
+                raise FloatingPointError("simulation state became non-finite")
+    except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode, not a crash
+        log.success = False
+        log.failure = f"{type(err).__name__}: {err}".splitlines()[0][:300]
+        log.failure += " | " + traceback.format_exc(limit=2).splitlines()[-1][:200]
+    return log
+
+
+def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
+    """Per-chunk routing rows with post-hoc phase labels of the executed trajectory."""
+    if not log.gripper:
+        return []
+    phases = phase_labels(np.asarray(log.gripper), np.stack(log.eef_pos), **thresholds)
+    rows = []
+    for index, chunk in enumerate(log.chunks):
+        start = min(chunk["start_step"], len(phases) - 1)
+        routing = chunk["routing"]
+        weights = None if routing is None else np.asarray(routing["weights"]).mean(axis=0)
+        rows.append(
+            {
+                **keys,
+                "chunk": index,
+                "start_step": chunk["start_step"],
+                "weights": None if weights is None else weights.astype(np.float32).tolist(),
+                "dominant_expert": -1 if weights is None else int(np.argmax(weights)),
+                "gripper": float(log.gripper[start]),
+                "eef_pos": np.asarray(log.eef_pos[start], dtype=np.float32).tolist(),
+                "phase": int(phases[start]),
+                "progress": start / max(len(phases), 1),
+            }
+        )
+    return rows
+
+
+def evaluate(
+    policy: ChunkPolicy,
+    task_id: str,
+    seed: int,
+    trials: int,
+    eval_seed_start: int,
+    execute: int,
+    thresholds: dict,
+    show_progress: bool = True,
+    max_steps: int | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Episode table and per-chunk routing table for `trials` rollouts (time limit: the task's)."""
+    spec = get_task(task_id)
+    if trials <= 0:
+        raise ValueError(f"--trials must be positive, got {trials}")
+    if execute <= 0:
+        raise ValueError(f"--execute must be positive, got {execute}")
+    size = int(getattr(policy, "image_size", 84))
+    env = make_env(task_id, has_offscreen_renderer=policy.needs_images, camera_size=size)
+    max_steps = max_steps or spec.env_cls.default_horizon
+    episodes, chunks = [], []
+    for trial in tqdm(range(trials), desc=f"eval {task_id} seed {seed}", disable=not show_progress):
+        env_seed = eval_seed_start + seed * trials + trial
+        log = run_episode(env, policy, env_seed, execute, max_steps)
+        keys = {"task": task_id, "seed": seed, "trial": trial, "env_seed": env_seed}
+        episodes.append({**keys, "success": log.success, "steps": log.steps, "failure": log.failure})
+        chunks.extend(chunk_rows(log, keys, thresholds))
+    env.close()
+    return pd.DataFrame(episodes), pd.DataFrame(chunks)
+
+
+def write_parquet(frame: pd.DataFrame, out: Path) -> None:
+    with atomic_file(out, overwrite=True) as tmp:
+        pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", type=Path, required=True, help="checkpoint written by `pamae train`")
+    parser.add_argument("--task", required=True, help="task id")
+    parser.add_argument("--seed", type=int, required=True, help="training seed index (selects trial states)")
+    parser.add_argument("--trials", type=int, required=True, help="episodes to run")
+    parser.add_argument("--execute", type=int, required=True, help="actions executed per chunk (E)")
+    parser.add_argument("--eval-seed-start", type=int, required=True, help="first evaluation env seed")
+    parser.add_argument("--delta-g", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument("--delta-v", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument("--delta-c", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
+    parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
+
+
+def run(args: argparse.Namespace) -> None:
+    from pamae.models.policy import load_policy
+
+    if not args.policy.is_file():
+        raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
+    policy = load_policy(args.policy)
+    thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
+    episodes, chunks = evaluate(
+        policy, args.task, args.seed, args.trials, args.eval_seed_start, args.execute, thresholds
+    )
+    episodes["method"] = getattr(policy, "method_id", "")
+    write_parquet(chunks, args.routing_out)
+    write_parquet(episodes, args.out)
+    failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
+    print(
+        json.dumps({"task": args.task, "seed": args.seed, "success_rate": float(episodes["success"].mean())})
+        + (f"; {len(failures)} simulator failures, first: {failures[0]}" if failures else "")
+    )
