@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "contact-sheet": ("pamae.data.contact_sheet", "figure of key frames of one demo per task"),
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),
     "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
+    "eval": ("pamae.eval", "seeded closed-loop rollouts of a trained policy on one task"),
+    "report": ("pamae.report", "tables, routing analysis and the comparison with the paper"),
 }
 
 # errors a user can fix from the message alone: print it, no traceback

@@ -169,6 +169,7 @@ def write_parquet(frame: pd.DataFrame, out: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", type=Path, required=True, help="checkpoint written by `pamae train`")
+    parser.add_argument("--method", required=True, help="method id written into the tables")
     parser.add_argument("--task", required=True, help="task id")
     parser.add_argument("--seed", type=int, required=True, help="training seed index (selects trial states)")
     parser.add_argument("--trials", type=int, required=True, help="episodes to run")
@@ -191,7 +192,9 @@ def run(args: argparse.Namespace) -> None:
     episodes, chunks = evaluate(
         policy, args.task, args.seed, args.trials, args.eval_seed_start, args.execute, thresholds
     )
-    episodes["method"] = getattr(policy, "method_id", "")
+    episodes.insert(0, "method", args.method)
+    if len(chunks):
+        chunks.insert(0, "method", args.method)
     write_parquet(chunks, args.routing_out)
     write_parquet(episodes, args.out)
     failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
