@@ -23,15 +23,120 @@ scales:
       demo_seed_start: 0
       max_attempts_factor: 3
       image_size: 32
+    model:
+      width: 32
+      heads: 2
+      mlp_ratio: 2
+      backbone_layers: 1
+      expert_layers: 1
+      expert_width: 32
+      image_channels: [8, 16]
+      image_grid: 2
+    train:
+      pretrain: {steps: 20, batch_size: 8, lr: 1.0e-3, warmup_steps: 2}
+      finetune: {steps: 20, batch_size: 8, lr: 1.0e-3, head_lr: 1.0e-2, warmup_steps: 2}
+      weight_decay: 0.01
+      grad_clip: 1.0
+      checkpoint_every: 10
+      log_every: 1
   cpu:
     data:
       demos_per_task: 60
       demo_seed_start: 0
       max_attempts_factor: 2
       image_size: 84
+    model:
+      width: 64
+      heads: 4
+      mlp_ratio: 4
+      backbone_layers: 2
+      expert_layers: 2
+      expert_width: 64
+      image_channels: [32, 64, 64]
+      image_grid: 3
+    train:
+      pretrain: {steps: 4000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
+      finetune: {steps: 2000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
+      weight_decay: 0.01
+      grad_clip: 1.0
+      checkpoint_every: 500
+      log_every: 10
   paper:
     data:
       demos_per_task: 200
       demo_seed_start: 0
       max_attempts_factor: 2
       image_size: 256
+    model:
+      width: 256
+      heads: 8
+      mlp_ratio: 4
+      backbone_layers: 6
+      expert_layers: 4
+      expert_width: 256
+      image_channels: [64, 128, 256, 256]
+      image_grid: 4
+    train:
+      pretrain: {steps: 100000, batch_size: 64, lr: 3.0e-4, warmup_steps: 2000}
+      finetune: {steps: 30000, batch_size: 64, lr: 1.0e-4, head_lr: 1.0e-3, warmup_steps: 1000}
+      weight_decay: 0.01
+      grad_clip: 1.0
+      checkpoint_every: 5000
+      log_every: 50
+
+# Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
+# horizon H: action chunk length; flow_steps N: Euler steps at sampling (dt = -1/N).
+model_common:
+  horizon: 16
+  max_tokens: 16     # instruction words kept (padded / truncated)
+  state_bins: 256    # pi05: each normalized state dim becomes one of 256 bin tokens
+  flow_steps: 10
+
+# Fine-tuning methods (paper Tables I-II). Every method starts from the pretrained dense VLA of
+# its backbone (`pamae train --stage pretrain --method pi0|pi05`) with the backbone frozen.
+#   kind dense:    the raw policy (pi0 / pi05): the dense action expert keeps training on L_fm.
+#   kind labeled:  dense expert + phase head, L_fm + lambda_phase L_phase on the PAMAE schedule.
+#   kind progress: ProgressVLA-style reimplementation: progress head + latent forward model,
+#                  classifier guidance at sampling with guidance_scale.
+#   kind pamae:    M experts, top-k routing, upcycled so the action module has param_ratio x the
+#                  dense one's parameters; Stage 1 = stage1_fraction of the steps with
+#                  L_fm + lambda_b1 L_lb, then all terms; over the last anneal_fraction of Stage 2
+#                  lambda_phase, lambda_route, lambda_lb fall linearly to anneal_to of their value.
+#                  Priors p^(y): experts {2y, 2y+1} share 1 - prior_eps.
+# The paper gives M = 6 and k = 3 but no loss weights; the lambdas below are our choice.
+methods:
+  pi0: {backbone: pi0, kind: dense}
+  pi0_labeled:
+    backbone: pi0
+    kind: labeled
+    lambda_phase: 0.1
+    stage1_fraction: 0.2
+    anneal_fraction: 0.3
+    anneal_to: 0.1
+  pi05: {backbone: pi05, kind: dense}
+  progressvla:
+    backbone: pi0
+    kind: progress
+    lambda_progress: 1.0
+    lambda_forward: 1.0
+    guidance_scale: 0.05
+  pamae_pi0: &pamae
+    backbone: pi0
+    kind: pamae
+    experts: 6
+    top_k: 3
+    param_ratio: 1.5
+    upcycle_noise: 0.01
+    prior_eps: 0.1
+    stage1_fraction: 0.2
+    anneal_fraction: 0.3
+    anneal_to: 0.1
+    lambda_b1: 0.001
+    lambda_phase: 0.1
+    lambda_route: 0.5
+    lambda_smooth: 0.1
+    lambda_lb: 0.01
+  pamae_pi05: {<<: *pamae, backbone: pi05}
+  pamae_pi0_no_s1: {<<: *pamae, stage1_fraction: 0.0}     # -S1: the Stage-2 objective from step 0
+  pamae_pi0_no_route: {<<: *pamae, lambda_route: 0.0}     # -R: no L_route
+  pamae_pi0_no_phase: {<<: *pamae, lambda_phase: 0.0}     # -P: no L_phase

@@ -58,10 +58,11 @@ def run_expert_episode(
         record.robot_states.append(env.robot_state())
         record.eef_pos.append(env.eef_pos_world())
         record.gripper.append(env.gripper_opening())
-        action = expert.act()
+        # execute exactly what is stored (float32), so a replay of the stored actions is exact
+        action = np.asarray(expert.act(), dtype=np.float32)
         record.stages.append(expert.stage)
-        record.actions.append(np.asarray(action, dtype=np.float32))
-        env.step(action)
+        record.actions.append(action)
+        env.step(action.astype(np.float64))
         if env._check_success():
             record.success = True
             break

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: PAMAE workflow configuration
 type: object
 additionalProperties: false
-required: [scale, tasks, eval_seed_start, phase_labels, scales]
+required: [scale, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
 $defs:
   data:
     type: object
@@ -16,9 +16,88 @@ $defs:
   scale:
     type: object
     additionalProperties: false
-    required: [data]
+    required: [data, model, train]
     properties:
       data: {$ref: "#/$defs/data"}
+      model: {$ref: "#/$defs/model"}
+      train: {$ref: "#/$defs/train"}
+  model:
+    type: object
+    additionalProperties: false
+    required: [width, heads, mlp_ratio, backbone_layers, expert_layers, expert_width, image_channels, image_grid]
+    properties:
+      width: {type: integer, minimum: 2}
+      heads: {type: integer, minimum: 1}
+      mlp_ratio: {type: integer, minimum: 1}
+      backbone_layers: {type: integer, minimum: 1}
+      expert_layers: {type: integer, minimum: 1}
+      expert_width: {type: integer, minimum: 2, multipleOf: 2}
+      image_channels: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+      image_grid: {type: integer, minimum: 1}
+  train_stage:
+    type: object
+    additionalProperties: false
+    required: [steps, batch_size, lr, warmup_steps]
+    properties:
+      steps: {type: integer, minimum: 1}
+      batch_size: {type: integer, minimum: 1}
+      lr: {type: number, exclusiveMinimum: 0}
+      warmup_steps: {type: integer, minimum: 0}
+  finetune_stage:
+    type: object
+    additionalProperties: false
+    required: [steps, batch_size, lr, head_lr, warmup_steps]
+    properties:
+      steps: {type: integer, minimum: 1}
+      batch_size: {type: integer, minimum: 1}
+      lr: {type: number, exclusiveMinimum: 0}
+      head_lr: {type: number, exclusiveMinimum: 0}
+      warmup_steps: {type: integer, minimum: 0}
+  train:
+    type: object
+    additionalProperties: false
+    required: [pretrain, finetune, weight_decay, grad_clip, checkpoint_every, log_every]
+    properties:
+      pretrain: {$ref: "#/$defs/train_stage"}
+      finetune: {$ref: "#/$defs/finetune_stage"}
+      weight_decay: {type: number, minimum: 0}
+      grad_clip: {type: number, exclusiveMinimum: 0}
+      checkpoint_every: {type: integer, minimum: 1}
+      log_every: {type: integer, minimum: 1}
+  fraction: {type: number, minimum: 0, maximum: 1}
+  weight: {type: number, minimum: 0}
+  method:
+    type: object
+    additionalProperties: false
+    required: [backbone, kind]
+    properties:
+      backbone: {enum: [pi0, pi05]}
+      kind: {enum: [dense, labeled, progress, pamae]}
+      stage1_fraction: {$ref: "#/$defs/fraction"}
+      anneal_fraction: {$ref: "#/$defs/fraction"}
+      anneal_to: {$ref: "#/$defs/fraction"}
+      experts: {type: integer, minimum: 3}
+      top_k: {type: integer, minimum: 1}
+      param_ratio: {type: number, exclusiveMinimum: 1}
+      upcycle_noise: {$ref: "#/$defs/weight"}
+      prior_eps: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      lambda_b1: {$ref: "#/$defs/weight"}
+      lambda_phase: {$ref: "#/$defs/weight"}
+      lambda_route: {$ref: "#/$defs/weight"}
+      lambda_smooth: {$ref: "#/$defs/weight"}
+      lambda_lb: {$ref: "#/$defs/weight"}
+      lambda_progress: {$ref: "#/$defs/weight"}
+      lambda_forward: {$ref: "#/$defs/weight"}
+      guidance_scale: {$ref: "#/$defs/weight"}
+    allOf:
+      - if: {properties: {kind: {const: pamae}}}
+        then:
+          required: [experts, top_k, param_ratio, upcycle_noise, prior_eps, stage1_fraction, anneal_fraction,
+                     anneal_to, lambda_b1, lambda_phase, lambda_route, lambda_smooth, lambda_lb]
+      - if: {properties: {kind: {const: labeled}}}
+        then: {required: [lambda_phase, stage1_fraction, anneal_fraction, anneal_to]}
+      - if: {properties: {kind: {const: progress}}}
+        then: {required: [lambda_progress, lambda_forward, guidance_scale]}
 properties:
   scale: {type: string}
   tasks:
@@ -39,3 +118,17 @@ properties:
     type: object
     minProperties: 1
     additionalProperties: {$ref: "#/$defs/scale"}
+  model_common:
+    type: object
+    additionalProperties: false
+    required: [horizon, max_tokens, state_bins, flow_steps]
+    properties:
+      horizon: {type: integer, minimum: 1}
+      max_tokens: {type: integer, minimum: 1}
+      state_bins: {type: integer, minimum: 2}
+      flow_steps: {type: integer, minimum: 1}
+  methods:
+    type: object
+    minProperties: 1
+    propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+    additionalProperties: {$ref: "#/$defs/method"}

@@ -1,0 +1,221 @@
+"""Policy speed on CPU (prints figures; not a test).
+
+    python benchmarks/bench_models.py [--scale cpu] [--threads 1]
+
+1. Inference latency per action chunk at batch 1 with N flow steps: PAMAE / dense
+   (goal <= 1.3x), for the whole predict path (backbone + N expert calls) and for the
+   action generation alone (context given).
+2. Sparse top-k dispatch / computing all M experts (PAMAE's expert heads only run when picked).
+3. Training throughput in frames/s: pretraining (backbone + dense expert on images) and
+   fine-tuning each method kind on a cached context (backbone frozen). Weights are random:
+   speed does not depend on them. Every time is the best of --repeats runs: on a shared
+   machine the minimum is the least noisy estimate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from pamae.config import load_config
+from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.context import ContextCache
+from pamae.models.normalize import Normalizer
+from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.schedule import loss_weights
+from pamae.models.vla import VLA
+
+VOCAB = 64
+
+
+def best_seconds(fn, repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def paired_best(fns: list, repeats: int) -> list[float]:
+    """Best time of each function, calling them in turn so load changes hit all alike."""
+    best = [float("inf")] * len(fns)
+    for _ in range(3):
+        for fn in fns:
+            fn()
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            start = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - start)
+    return best
+
+
+def inputs(cfg: ModelConfig, image_size: int, batch: int, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "images": torch.randint(
+            0, 255, (batch, 2, image_size, image_size, 3), dtype=torch.uint8, generator=g
+        ),
+        "tokens": torch.randint(2, VOCAB, (batch, cfg.max_tokens), generator=g),
+        "state": torch.randn(batch, 9, generator=g),
+        "phi": torch.rand(batch, 4, generator=g),
+    }
+
+
+def identity_normalizer() -> Normalizer:
+    stats = {
+        k: {"mean": torch.zeros(d), "std": torch.ones(d), "q01": -torch.ones(d), "q99": torch.ones(d)}
+        for k, d in (("state", 9), ("action", 7))
+    }
+    return Normalizer("zscore", stats)
+
+
+def chunk_functions(model: VLA, x: dict, noise: torch.Tensor) -> tuple:
+    """(backbone + sampling, sampling alone) of one chunk, as zero-argument callables."""
+    steps = model.cfg.flow_steps
+    with torch.no_grad():
+        ctx, mask = model.encode(x["images"], x["tokens"], x["state"])
+        cond = model.condition(ctx, mask, x["state"], x["phi"])
+
+    @torch.no_grad()
+    def full():
+        c, m = model.encode(x["images"], x["tokens"], x["state"])
+        model.sample(model.condition(c, m, x["state"], x["phi"]), noise, steps)
+
+    return full, lambda: model.sample(cond, noise, steps)
+
+
+def latency(config: dict, scale: str, repeats: int) -> None:
+    cfg = ModelConfig.from_config(config, scale)
+    x = inputs(cfg, config["scales"][scale]["data"]["image_size"], 1)
+    noise = torch.randn(1, cfg.horizon, 7)
+    print(f"inference latency per chunk (batch 1, {cfg.flow_steps} flow steps, H={cfg.horizon}), ms")
+    for backbone in ("pi0", "pi05"):
+        torch.manual_seed(0)
+        dense = VLA(MethodConfig.from_config(config, backbone), cfg, VOCAB).eval()
+        pamae = VLA(MethodConfig.from_config(config, f"pamae_{backbone}"), cfg, VOCAB).eval()
+        all_experts = VLA(pamae.method, cfg, VOCAB).eval()
+        all_experts.load_state_dict(pamae.state_dict())
+        all_experts.action.sparse_dispatch = False
+        fns = [
+            *chunk_functions(dense, x, noise),
+            *chunk_functions(pamae, x, noise),
+            chunk_functions(all_experts, x, noise)[1],
+        ]
+        df, da, pf, pa, aa = paired_best(fns, repeats)
+        k, m = pamae.method.top_k, pamae.method.experts
+        print(
+            f"  {backbone:5s} full chunk: dense {df * 1e3:6.2f}  PAMAE {pf * 1e3:6.2f}  ratio {pf / df:.2f}x"
+        )
+        print(
+            f"  {backbone:5s} action gen: dense {da * 1e3:6.2f}  PAMAE {pa * 1e3:6.2f}  ratio {pa / da:.2f}x"
+        )
+        print(
+            f"  {backbone:5s} action gen: top-{k} sparse {pa * 1e3:6.2f}  all {m} experts "
+            f"{aa * 1e3:6.2f}  ratio {pa / aa:.2f}x"
+        )
+
+
+def train_rate(step, frames: int, repeats: int) -> float:
+    return frames / best_seconds(step, repeats, warmup=2)
+
+
+def pretrain_rate(config: dict, scale: str, backbone: str, repeats: int) -> float:
+    cfg = ModelConfig.from_config(config, scale)
+    b = config["scales"][scale]["train"]["pretrain"]["batch_size"]
+    torch.manual_seed(0)
+    model = VLA(MethodConfig.from_config(config, backbone), cfg, VOCAB).train()
+    batch = inputs(cfg, config["scales"][scale]["data"]["image_size"], b)
+    batch.update(
+        actions=torch.randn(b, cfg.horizon, 7), action_mask=torch.ones(b, cfg.horizon, dtype=torch.bool)
+    )
+    opt = torch.optim.AdamW(model.parameters())
+    norm = identity_normalizer()
+
+    def step():
+        loss, _ = pretrain_loss(model, batch, norm, torch.Generator().manual_seed(0))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    return train_rate(step, b, repeats)
+
+
+def fake_frames(index: torch.Tensor, horizon: int, g: torch.Generator) -> dict:
+    b = len(index)
+    return {
+        "index": index,
+        "state": torch.randn(b, 9, generator=g),
+        "actions": torch.randn(b, horizon, 7, generator=g),
+        "action_mask": torch.ones(b, horizon, dtype=torch.bool),
+        "phi": torch.rand(b, 4, generator=g),
+        "phase": torch.randint(0, 3, (b,), generator=g),
+        "progress": torch.rand(b, generator=g),
+        "future_progress": torch.rand(b, generator=g),
+        "first_index": torch.zeros(b, dtype=torch.long),
+        "future_index": index + 1,
+    }
+
+
+def finetune_rate(config: dict, scale: str, name: str, repeats: int, n_frames: int = 4096) -> float:
+    cfg = ModelConfig.from_config(config, scale)
+    b = config["scales"][scale]["train"]["finetune"]["batch_size"]
+    method = MethodConfig.from_config(config, name)
+    torch.manual_seed(0)
+    model = VLA(method, cfg, VOCAB)
+    model.freeze_backbone()
+    model.train()
+    tokens = model.backbone.num_tokens
+    cache = ContextCache(
+        torch.randn(n_frames, tokens, cfg.width), torch.ones(n_frames, tokens, dtype=torch.bool)
+    )
+    g = torch.Generator().manual_seed(0)
+    cur = torch.randint(1, n_frames - 1, (b,), generator=g)
+    pair = {"prev": fake_frames(cur - 1, cfg.horizon, g), "cur": fake_frames(cur, cfg.horizon, g)}
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad])
+    weights, norm = loss_weights(method, 50, 100), identity_normalizer()
+
+    def step():
+        loss, _ = finetune_loss(model, pair, cache, norm, weights, torch.Generator().manual_seed(0))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    return train_rate(step, 2 * b, repeats)
+
+
+def throughput(config: dict, scale: str, repeats: int) -> None:
+    train = config["scales"][scale]["train"]
+    pre, fine = train["pretrain"]["batch_size"], train["finetune"]["batch_size"]
+    print(
+        f"training throughput, frames/s (pretrain batch {pre} frames; "
+        f"fine-tune batch {fine} pairs = {2 * fine} frames)"
+    )
+    for backbone in ("pi0", "pi05"):
+        print(f"  pretrain  {backbone:18s} {pretrain_rate(config, scale, backbone, repeats):8.1f}")
+    for name in ("pi0", "pi0_labeled", "progressvla", "pamae_pi0", "pi05", "pamae_pi05"):
+        print(f"  fine-tune {name:18s} {finetune_rate(config, scale, name, repeats):8.1f}  (cached context)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description="policy latency and training throughput on CPU")
+    parser.add_argument("--config", default=None)
+    parser.add_argument("--scale", default="cpu")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--train-steps", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    config = load_config(args.config, args.scale) if args.config else load_config(scale=args.scale)
+    print(f"scale {args.scale}, torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
+    latency(config, args.scale, args.repeats)
+    throughput(config, args.scale, args.train_steps)
+
+
+if __name__ == "__main__":
+    main()

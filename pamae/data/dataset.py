@@ -1,0 +1,266 @@
+"""Torch datasets over demo stores (+ phase labels): single frames for pretraining, adjacent
+frame pairs (t-1, t) of one episode for fine-tuning (L_smooth needs both frames).
+
+All stores are concatenated into one frame table with global indices; images are decoded
+from PNG once per store into one uint8 tensor (N, 2, S, S, 3), never per item. Items are
+dicts of tensors; `__getitems__` gathers a whole batch with tensor indexing (torch's
+DataLoader uses it when present), which is what the training loop calls.
+
+Per frame t (frame t holds the observation before action t):
+    actions      a_t .. a_{t+H-1} (H, 7), the last action repeated past the episode end,
+    action_mask  (H,) False on those repeated steps,
+    phi          [g_t, g_t - g_{t-1}, ||a_{t-1}||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0),
+    phase        y_t from the label file (-1 when no labels were given),
+    progress     t / (T - 1); first_index / future_index: global index of frame 0 and of
+                 frame min(t + H, T - 1) of the same episode, future_progress the latter's
+                 progress (ProgressVLA's targets).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import torch
+from PIL import Image
+from torch.utils.data import Dataset
+
+from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, read_store
+from pamae.data.tokenizer import WordTokenizer
+from pamae.models.phase import episode_phi, length_t95
+
+FRAME_COLUMNS = [
+    "episode_index",
+    "frame_index",
+    "task_index",
+    "observation.state",
+    "action",
+    "observation.gripper",
+]
+
+
+def store_fingerprint(root: Path) -> str:
+    """Content hash of a store's metadata (info + episodes), for context-cache keys."""
+    digest = hashlib.sha256()
+    for part in (INFO_FILE, EPISODES_FILE):
+        digest.update((Path(root) / part).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _png(data: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def decode_images(root: Path, out: np.ndarray, positions: np.ndarray, batch_rows: int = 1024) -> None:
+    """Decode both cameras of every frame once, writing file row r to out[positions[r]]
+    (out: uint8 (N, 2, S, S, 3)); batch by batch, so the PNG bytes never all sit in memory."""
+    row = 0
+    for batch in pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(
+        batch_size=batch_rows, columns=list(IMAGE_KEYS)
+    ):
+        columns = [batch.column(key).to_pylist() for key in IMAGE_KEYS]
+        for offset in range(batch.num_rows):
+            frame = np.stack([_png(col[offset]) for col in columns])
+            if frame.shape != tuple(out.shape[1:]):
+                raise ValueError(
+                    f"{root / DATA_FILE}: row {row + offset} has images {frame.shape}, expected "
+                    f"{tuple(out.shape[1:])} (all stores must share one image size)"
+                )
+            out[positions[row + offset]] = frame  # numpy, not torch: no thread wake-ups per copy
+        row += batch.num_rows
+    if row != len(positions):
+        raise ValueError(f"{root / DATA_FILE}: decoded {row} image rows, expected {len(positions)}")
+
+
+def first_image_shape(root: Path) -> tuple[int, ...]:
+    batch = next(pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(batch_size=1, columns=list(IMAGE_KEYS)))
+    return (len(IMAGE_KEYS), *_png(batch.column(IMAGE_KEYS[0])[0].as_py()).shape)
+
+
+def read_labels(path: Path, frames: pd.DataFrame) -> np.ndarray:
+    """Phase y per frame, aligned to `frames` on (episode_index, frame_index)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"phase label file {path} does not exist")
+    labels = pd.read_parquet(path, columns=["episode_index", "frame_index", "phase"])
+    merged = frames[["episode_index", "frame_index"]].merge(
+        labels, on=["episode_index", "frame_index"], how="left"
+    )
+    missing = merged["phase"].isna()
+    if missing.any():
+        first = merged[missing].iloc[0]
+        raise ValueError(
+            f"{path}: no phase label for {int(missing.sum())} frames, "
+            f"e.g. episode {int(first.episode_index)} frame {int(first.frame_index)}"
+        )
+    phase = merged["phase"].to_numpy(np.int64)
+    if not np.isin(phase, (0, 1, 2)).all():
+        raise ValueError(f"{path}: phase values must be 0, 1 or 2, found {sorted(set(phase.tolist()))}")
+    return phase
+
+
+@dataclass
+class DemoSource:
+    root: str
+    fingerprint: str
+    start: int  # global index of the store's first frame
+    stop: int
+
+
+class DemoData:
+    """Every frame of the given stores in one table with global indices."""
+
+    def __init__(
+        self, demo_dirs: list[Path], label_files: list[Path] | None = None, load_images: bool = False
+    ):
+        if not demo_dirs:
+            raise ValueError("no demo stores given")
+        if label_files is not None and len(label_files) != len(demo_dirs):
+            raise ValueError(
+                f"got {len(demo_dirs)} demo stores but {len(label_files)} label files; give one per store"
+            )
+        parts, episode_parts, phases, orders = [], [], [], []
+        self.sources: list[DemoSource] = []
+        self.instructions: list[str] = []
+        start = 0
+        for k, root in enumerate(demo_dirs):
+            store = read_store(Path(root), columns=FRAME_COLUMNS)
+            if len(store.frames) == 0:
+                raise ValueError(f"store {root} has no frames")
+            order = np.lexsort(
+                (store.frames["frame_index"].to_numpy(), store.frames["episode_index"].to_numpy())
+            )
+            frames = store.frames.iloc[order].reset_index(drop=True)
+            if load_images and not all(key in store.info.get("features", {}) for key in IMAGE_KEYS):
+                raise ValueError(
+                    f"store {root} has no rendered images ({', '.join(IMAGE_KEYS)}); run `pamae render`"
+                )
+            orders.append(order)
+            episodes = store.episodes.set_index("episode_index")
+            first_episode = len(self.instructions)
+            local_ids = {e: first_episode + i for i, e in enumerate(sorted(frames["episode_index"].unique()))}
+            self.instructions += [str(episodes.loc[e, "instruction"]) for e in sorted(local_ids)]
+            frames["global_episode"] = frames["episode_index"].map(local_ids)
+            parts.append(frames)
+            phases.append(
+                read_labels(label_files[k], frames) if label_files is not None else np.full(len(frames), -1)
+            )
+            self.sources.append(
+                DemoSource(str(root), store_fingerprint(Path(root)), start, start + len(frames))
+            )
+            start += len(frames)
+            episode_parts.append(frames.groupby("global_episode", sort=True).size().to_numpy())
+        frames = pd.concat(parts, ignore_index=True)
+        self.num_frames = len(frames)
+        self.state = torch.from_numpy(np.stack(frames["observation.state"].to_numpy()).astype(np.float32))
+        self.action = torch.from_numpy(np.stack(frames["action"].to_numpy()).astype(np.float32))
+        self.gripper = torch.from_numpy(frames["observation.gripper"].to_numpy(np.float32).copy())
+        self.episode = torch.from_numpy(frames["global_episode"].to_numpy(np.int64).copy())
+        self.frame = torch.from_numpy(frames["frame_index"].to_numpy(np.int64).copy())
+        self.task = torch.from_numpy(frames["task_index"].to_numpy(np.int64).copy())
+        self.phase = torch.from_numpy(np.concatenate(phases).astype(np.int64))
+        self.lengths = torch.from_numpy(np.concatenate(episode_parts).astype(np.int64))
+        self.episode_start = torch.cumsum(self.lengths, 0) - self.lengths
+        if not torch.equal(self.frame, torch.arange(self.num_frames) - self.episode_start[self.episode]):
+            raise ValueError(
+                f"frame_index must run 0..T-1 within every episode of {', '.join(map(str, demo_dirs))}"
+            )
+        self.images = self._decode(demo_dirs, orders) if load_images else None
+
+    def _decode(self, demo_dirs: list[Path], orders: list[np.ndarray]) -> torch.Tensor:
+        """All images in one preallocated tensor, in global frame order (no concatenation copy)."""
+        images = np.empty((self.num_frames, *first_image_shape(demo_dirs[0])), dtype=np.uint8)
+        for root, order, source in zip(demo_dirs, orders, self.sources, strict=True):
+            positions = np.empty(len(order), dtype=np.int64)
+            positions[order] = np.arange(len(order)) + source.start  # file row order[j] -> global j
+            decode_images(Path(root), images, positions)
+        return torch.from_numpy(images)
+
+    @property
+    def has_labels(self) -> bool:
+        return bool((self.phase >= 0).all())
+
+    def t95(self) -> float:
+        return length_t95(self.lengths.numpy())
+
+    def phi(self, t95: float) -> torch.Tensor:
+        """phi_t for every frame, episode by episode."""
+        parts = []
+        for e, start in enumerate(self.episode_start.tolist()):
+            stop = start + int(self.lengths[e])
+            parts.append(episode_phi(self.gripper[start:stop].numpy(), self.action[start:stop].numpy(), t95))
+        return torch.from_numpy(np.concatenate(parts))
+
+    def tokens(self, tokenizer: WordTokenizer, max_tokens: int) -> torch.Tensor:
+        """Instruction ids per episode (E, max_tokens)."""
+        return torch.stack([tokenizer.encode(text, max_tokens) for text in self.instructions])
+
+
+class FrameDataset(Dataset):
+    """One item per frame (pretraining)."""
+
+    def __init__(self, data: DemoData, tokenizer: WordTokenizer, horizon: int, max_tokens: int, t95: float):
+        self.data = data
+        self.horizon = horizon
+        self.episode_tokens = data.tokens(tokenizer, max_tokens)
+        self.phi = data.phi(t95)
+        self.episode_stop = data.episode_start + data.lengths
+
+    def __len__(self) -> int:
+        return self.data.num_frames
+
+    def frames(self, index: torch.Tensor, images: bool = True) -> dict[str, torch.Tensor]:
+        """A batch of frames by global index (B,)."""
+        d = self.data
+        episode = d.episode[index]
+        start, stop = d.episode_start[episode], self.episode_stop[episode]
+        steps = index[:, None] + torch.arange(self.horizon)[None, :]
+        mask = steps < stop[:, None]
+        steps = torch.minimum(steps, stop[:, None] - 1)
+        future = torch.minimum(index + self.horizon, stop - 1)
+        batch = {
+            "index": index,
+            "state": d.state[index],
+            "actions": d.action[steps],
+            "action_mask": mask,
+            "phi": self.phi[index],
+            "phase": d.phase[index],
+            "tokens": self.episode_tokens[episode],
+            "progress": (index - start).float() / (stop - start - 1).clamp_min(1).float(),
+            "first_index": start,
+            "future_index": future,
+            "future_progress": (future - start).float() / (stop - start - 1).clamp_min(1).float(),
+        }
+        if images and d.images is not None:
+            batch["images"] = d.images[index]
+        return batch
+
+    def __getitems__(self, ids: list[int]) -> dict[str, torch.Tensor]:
+        return self.frames(torch.as_tensor(ids, dtype=torch.long))
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {k: v[0] for k, v in self.__getitems__([i]).items()}
+
+
+class PairDataset(FrameDataset):
+    """One item per adjacent pair (t-1, t) of one episode (fine-tuning): keys 'prev', 'cur'."""
+
+    def __init__(self, data: DemoData, tokenizer: WordTokenizer, horizon: int, max_tokens: int, t95: float):
+        super().__init__(data, tokenizer, horizon, max_tokens, t95)
+        self.current = torch.nonzero(data.frame >= 1, as_tuple=True)[0]
+
+    def __len__(self) -> int:
+        return len(self.current)
+
+    def __getitems__(self, ids: list[int]) -> dict[str, dict[str, torch.Tensor]]:
+        cur = self.current[torch.as_tensor(ids, dtype=torch.long)]
+        return {"prev": self.frames(cur - 1), "cur": self.frames(cur)}
+
+    def __getitem__(self, i: int) -> dict[str, dict[str, torch.Tensor]]:
+        items = self.__getitems__([i])
+        return {key: {k: v[0] for k, v in part.items()} for key, part in items.items()}

@@ -1,0 +1,62 @@
+"""Self-sufficient checkpoints: weights, optimizer, step, RNG, config, normalizer, T95, vocab.
+
+Only tensors and primitive containers are stored, so `torch.load(weights_only=True)` reads
+them. Writes go to a temporary file in the same directory that is renamed into place, so a
+crash never leaves a half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from pamae.data.tokenizer import WordTokenizer
+from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.normalize import Normalizer
+from pamae.models.vla import VLA
+
+FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable or not what the caller needs; names the file."""
+
+
+def save_checkpoint(path: Path, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save({"format": FORMAT, **payload}, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing here
+        raise CheckpointError(f"checkpoint {path} is unreadable: {err}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a pamae checkpoint (format {FORMAT})")
+    return data
+
+
+def model_from_checkpoint(data: dict) -> tuple[VLA, Normalizer, WordTokenizer]:
+    """Rebuild the model exactly as trained (weights loaded, eval mode)."""
+    method = MethodConfig.from_dict(data["method"])
+    cfg = ModelConfig.from_dict(data["model_config"])
+    tokenizer = WordTokenizer(data["vocab"])
+    model = VLA(method, cfg, len(tokenizer))
+    model.load_state_dict(data["model"])
+    model.eval()
+    return model, Normalizer.from_dict(data["normalizer"]), tokenizer

@@ -1,0 +1,104 @@
+"""Backbone context h_t per frame, computed live or once and cached (DESIGN.md §7).
+
+The backbone is frozen during fine-tuning, so h_t of a frame never changes: `compute_contexts`
+runs it once over every frame of a dataset and `ContextCache` serves rows by global frame
+index. `LiveContext` runs the backbone on demand; both give the same tensors (a test checks).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from pamae.data.dataset import FrameDataset
+from pamae.models.normalize import Normalizer
+from pamae.models.vla import VLA
+
+
+class LiveContext:
+    """h_t computed by the (frozen) backbone for the requested frames."""
+
+    def __init__(self, model: VLA, dataset: FrameDataset, normalizer: Normalizer):
+        if dataset.data.images is None:
+            raise ValueError("computing the context needs the images; load the demos with load_images=True")
+        self.model, self.dataset, self.normalizer = model, dataset, normalizer
+
+    @torch.no_grad()
+    def __call__(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        frames = self.dataset.frames(index)
+        state = self.normalizer.normalize("state", frames["state"])
+        return self.model.encode(frames["images"], frames["tokens"], state)
+
+
+class ContextCache:
+    """Precomputed h_t (N, L, d) and masks (N, L), indexed by global frame index."""
+
+    def __init__(self, context: torch.Tensor, mask: torch.Tensor):
+        self.context, self.mask = context, mask
+
+    def __call__(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.context[index], self.mask[index]
+
+    def to_dict(self) -> dict[str, torch.Tensor]:
+        return {"context": self.context, "mask": self.mask}
+
+
+@torch.no_grad()
+def compute_contexts(
+    live: LiveContext, start: int, stop: int, batch_size: int = 256, progress=None
+) -> ContextCache:
+    """Run the backbone once over frames start..stop-1 (global indices)."""
+    context = mask = None
+    for first in range(start, stop, batch_size):
+        index = torch.arange(first, min(first + batch_size, stop))
+        ctx, m = live(index)
+        if context is None:
+            context = torch.empty((stop - start, *ctx.shape[1:]), dtype=ctx.dtype)
+            mask = torch.empty((stop - start, *m.shape[1:]), dtype=torch.bool)
+        context[index - start], mask[index - start] = ctx, m
+        if progress is not None:
+            progress(len(index))
+    return ContextCache(context, mask)
+
+
+def concat_caches(parts: list[ContextCache]) -> ContextCache:
+    return ContextCache(torch.cat([p.context for p in parts]), torch.cat([p.mask for p in parts]))
+
+
+def backbone_digest(model: VLA, vocab: list[str]) -> str:
+    """Hash of the backbone weights and vocabulary: a cache is valid only for what made it."""
+    digest = hashlib.sha256("\n".join(vocab).encode())
+    for name, tensor in sorted(model.backbone.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def cache_file(cache_dir: Path, key: str, fingerprint: str) -> Path:
+    """One file per (backbone + vocabulary, store): context-<key>-<store fingerprint>.pt."""
+    return Path(cache_dir) / f"context-{key}-{fingerprint}.pt"
+
+
+def save_cache(path: Path, cache: ContextCache) -> None:
+    """Atomic write (temporary file + rename): parallel fine-tunes may race to write it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(cache.to_dict(), tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_cache(path: Path, rows: int) -> ContextCache:
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    cache = ContextCache(data["context"], data["mask"])
+    if cache.context.shape[0] != rows or cache.mask.shape[0] != rows:
+        raise ValueError(f"context cache {path} holds {cache.context.shape[0]} frames, the store has {rows}")
+    return cache

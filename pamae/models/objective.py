@@ -1,0 +1,88 @@
+"""Training objectives: pretraining (L_fm on single frames) and fine-tuning (adjacent pairs).
+
+Fine-tuning stacks the pair's frames as [prev; cur] (2B rows) with the same noise eps and
+flow time tau for both frames of a pair, so L_smooth compares pi_t and pi_{t-1} under equal
+(eps, tau). Every auxiliary term is computed and logged; each enters the total with its
+scheduled weight (schedule.py), so a lambda of 0 removes it (the -R / -P ablations).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from pamae.models.backbone import pool_context
+from pamae.models.flow import flow_matching_loss, interpolate, sample_tau, target_velocity
+from pamae.models.normalize import Normalizer
+from pamae.models.pamae import load_balance_loss, phase_loss, phase_priors, route_loss, smooth_loss
+from pamae.models.progress import ProgressExpert, forward_model_loss, progress_loss
+from pamae.models.vla import VLA
+
+ContextFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+def draw_noise(
+    batch: int, horizon: int, action_dim: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """eps ~ N(0, I) (B, H, 7) and tau ~ Beta(1.5, 1)*0.999+0.001 (B,), from one generator."""
+    noise = torch.randn((batch, horizon, action_dim), generator=generator)
+    return noise, sample_tau(batch, generator)
+
+
+def pretrain_loss(
+    model: VLA, batch: dict, normalizer: Normalizer, generator: torch.Generator
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_fm of backbone + dense expert, trained end to end."""
+    state = normalizer.normalize("state", batch["state"])
+    chunk = normalizer.normalize("action", batch["actions"])
+    context, mask = model.encode(batch["images"], batch["tokens"], state)
+    cond = model.condition(context, mask, state, batch["phi"])
+    noise, tau = draw_noise(chunk.shape[0], chunk.shape[1], chunk.shape[2], generator)
+    out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
+    fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
+    return fm, {"fm": fm}
+
+
+def finetune_loss(
+    model: VLA,
+    pair: dict,
+    contexts: ContextFn,
+    normalizer: Normalizer,
+    weights: dict[str, float],
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_fm + sum_k lambda_k L_k on a batch of adjacent pairs, with the backbone context from
+    `contexts` (a cache or the live frozen backbone)."""
+    prev, cur = pair["prev"], pair["cur"]
+    frames = {key: torch.cat([prev[key], cur[key]]) for key in cur if key != "images"}
+    b = prev["index"].shape[0]
+    state = normalizer.normalize("state", frames["state"])
+    chunk = normalizer.normalize("action", frames["actions"])
+    context, mask = contexts(frames["index"])
+    cond = model.condition(context, mask, state, frames["phi"])
+    noise, tau = draw_noise(b, chunk.shape[1], chunk.shape[2], generator)
+    noise, tau = noise.repeat(2, 1, 1), tau.repeat(2)
+    out = model.action(interpolate(chunk, noise, tau), tau, cond)
+    terms = {"fm": flow_matching_loss(out.velocity, target_velocity(chunk, noise), frames["action_mask"])}
+    method = model.method
+    if method.kind in ("pamae", "labeled"):
+        terms["phase"] = phase_loss(out.phase_logits, frames["phase"])
+    if method.kind == "pamae":
+        priors = phase_priors(method.experts, method.prior_eps)
+        terms["route"] = route_loss(out.pi, priors[frames["phase"]])
+        terms["smooth"] = smooth_loss(out.pi[b:], out.pi[:b])
+        terms["lb"] = load_balance_loss(out.pi)
+    if isinstance(model.action, ProgressExpert):
+        pooled_first = pool_context(*contexts(frames["first_index"]))
+        pooled_future = pool_context(*contexts(frames["future_index"]))
+        predicted_next = model.action.predict_next(cond.pooled, chunk)
+        terms["progress"] = progress_loss(
+            model.action.progress(pooled_first, cond.pooled), frames["progress"]
+        ) + progress_loss(model.action.progress(pooled_first, predicted_next), frames["future_progress"])
+        terms["forward"] = forward_model_loss(predicted_next, pooled_future)
+    total = terms["fm"]
+    for key, weight in weights.items():
+        if weight != 0.0:
+            total = total + weight * terms[key]
+    return total, terms

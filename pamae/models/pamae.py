@@ -1,0 +1,206 @@
+"""PAMAE: the phase-aware sparse mixture-of-experts action expert (paper Sec. III-B/III-C).
+
+    q^tau      = f_shared(z^tau, h_t)                      shared trunk (the dense expert's)
+    e_i^tau    = f_i^expert(q^tau),  i = 1..M               per-token MLP heads -> velocity
+    r^tau      = [P h_t^pool, phi_t, tau]                   routing feature
+    pi^tau     = Softmax(W r^tau)                           router
+    pi~^tau    = top-k(pi^tau), renormalized                sparse weights
+    v_hat^tau  = sum_i pi~_i e_i^tau                        only the k selected experts run
+    p^phase    = Softmax(MLP_phase(r^tau))                  phase head (training only)
+
+Losses (one function each): L_phase = CE(p^phase, y), L_route = KL(pi || p^(y)),
+L_smooth = ||pi_t - pi_{t-1}||^2 over adjacent frames, L_lb = KL(mean_batch pi || u);
+L_fm lives in flow.py. Phase priors p^(y): experts {2y, 2y+1} share 1 - eps, the rest eps.
+
+Choice the paper leaves open: h_t enters r through a trainable projection P of its pooled
+vector. The backbone is frozen, so without P the routing feature would have no trainable
+part and L_phase would train only its own head; with P, L_phase shapes the feature the
+router reads ("retain explicit phase information").
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig
+from pamae.models.expert import ActionTrunk, Conditioning, DenseExpert, ExpertOutput, PhaseHead
+from pamae.models.phase import PHI_DIM
+
+
+class ExpertHead(nn.Module):
+    """f_i^expert(q) = W_i q + b_i + MLP_i(q): upcycled from the dense output projection.
+
+    W_i, b_i start as copies of the dense projection plus small noise; the residual MLP's last
+    layer starts at zero, so each expert initially predicts (almost) the dense velocity. W_i and
+    the MLP's first layer share one Linear (rows 0..6 are W_i): one matmul instead of two.
+    """
+
+    def __init__(self, width: int, hidden: int):
+        super().__init__()
+        self.inp = nn.Linear(width, ACTION_DIM + hidden)  # [W_i; first MLP layer]
+        self.out = nn.Linear(hidden, ACTION_DIM)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        y = self.inp(q)
+        return y[..., :ACTION_DIM] + self.out(F.silu(y[..., ACTION_DIM:]))
+
+    @torch.no_grad()
+    def copy_projection(self, weight: torch.Tensor, bias: torch.Tensor) -> None:
+        self.inp.weight[:ACTION_DIM] = weight
+        self.inp.bias[:ACTION_DIM] = bias
+
+    @staticmethod
+    def num_params(width: int, hidden: int) -> int:
+        return (width + 1) * (ACTION_DIM + hidden) + (hidden + 1) * ACTION_DIM
+
+
+class Router(nn.Module):
+    """pi = Softmax(W r), r = [P h^pool, phi, tau]."""
+
+    def __init__(self, context_dim: int, feature_dim: int, experts: int):
+        super().__init__()
+        self.feature = nn.Linear(context_dim, feature_dim)  # P
+        self.gate = nn.Linear(feature_dim + PHI_DIM + 1, experts)  # W
+        nn.init.normal_(self.gate.weight, std=0.01)
+        nn.init.zeros_(self.gate.bias)
+
+    def routing_feature(self, pooled: torch.Tensor, phi: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        return torch.cat([self.feature(pooled), phi, tau[:, None]], dim=-1)
+
+    def forward(self, r: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self.gate(r), dim=-1)
+
+    @staticmethod
+    def num_params(context_dim: int, feature_dim: int, experts: int) -> int:
+        return (context_dim + 1) * feature_dim + (feature_dim + PHI_DIM + 2) * experts
+
+
+def top_k_routing(pi: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """pi~: keep the k largest pi_i, renormalize them to sum to 1, zero the rest.
+
+    Returns (pi~ (B, M), selected ids (B, k)); gradients flow to pi through the kept entries.
+    """
+    values, ids = pi.topk(k, dim=-1)
+    sparse = torch.zeros_like(pi).scatter(-1, ids, values / values.sum(-1, keepdim=True))
+    return sparse, ids
+
+
+def combine_experts(
+    experts: nn.ModuleList, q: torch.Tensor, pi_sparse: torch.Tensor, ids: torch.Tensor, sparse: bool = True
+) -> torch.Tensor:
+    """v_hat = sum_i pi~_i e_i(q). Sparse dispatch runs expert i only on the rows that selected it
+    (and never runs an expert no row selected); `sparse=False` runs every expert on every row
+    (same result; the benchmark's baseline)."""
+    if not sparse:
+        return sum(pi_sparse[:, i, None, None] * expert(q) for i, expert in enumerate(experts))
+    if q.shape[0] == 1:  # batch 1 (inference): just the k selected experts, no gather/scatter
+        return sum(pi_sparse[0, i] * experts[i](q) for i in ids[0].tolist())
+    out = q.new_zeros(*q.shape[:-1], ACTION_DIM)
+    for i in sorted(set(ids.flatten().tolist())):
+        rows = (ids == i).any(-1).nonzero(as_tuple=True)[0]
+        out = out.index_add(0, rows, pi_sparse[rows, i, None, None] * experts[i](q[rows]))
+    return out
+
+
+def expert_hidden_size(
+    trunk_params: int, dense_head_params: int, width: int, context_dim: int, experts: int, ratio: float
+) -> int:
+    """Residual-MLP width that makes the PAMAE action module ~`ratio` x the dense one.
+
+    dense = trunk + out_proj; PAMAE = trunk + M experts + router + phase head, all linear in
+    the hidden width, so solve for it (at least 1).
+    """
+    target = ratio * (trunk_params + dense_head_params)
+    fixed = (
+        trunk_params
+        + Router.num_params(context_dim, width, experts)
+        + PhaseHead.num_params(width + PHI_DIM + 1, width)
+    )
+    per_hidden = experts * (ExpertHead.num_params(width, 1) - ExpertHead.num_params(width, 0))
+    base = experts * ExpertHead.num_params(width, 0)
+    return max(1, round((target - fixed - base) / per_hidden))
+
+
+class PamaeExpert(nn.Module):
+    def __init__(self, variant: str, cfg: ModelConfig, experts: int, top_k: int, param_ratio: float):
+        super().__init__()
+        if not 1 <= top_k <= experts:
+            raise ValueError(f"top_k must be in [1, experts={experts}], got {top_k}")
+        w = cfg.expert_width
+        self.top_k = top_k
+        self.sparse_dispatch = True
+        self.trunk = ActionTrunk(variant, cfg)
+        trunk_params = sum(p.numel() for p in self.trunk.parameters())
+        self.hidden = expert_hidden_size(
+            trunk_params, (w + 1) * ACTION_DIM, w, cfg.width, experts, param_ratio
+        )
+        self.experts = nn.ModuleList(ExpertHead(w, self.hidden) for _ in range(experts))
+        self.router = Router(cfg.width, w, experts)
+        self.phase_head = PhaseHead(w + PHI_DIM + 1, w)
+
+    @torch.no_grad()
+    def upcycle(self, dense: DenseExpert, noise: float, generator: torch.Generator) -> None:
+        """Start from a pretrained dense expert: copy its trunk, copy its output projection into
+        every expert with relative noise `noise` (std of the copied weight times `noise`)."""
+        self.trunk.load_state_dict(dense.trunk.state_dict())
+        w, b = dense.out_proj.weight, dense.out_proj.bias
+        scale = noise * float(w.std())
+        for expert in self.experts:
+            expert.copy_projection(
+                w + scale * torch.randn(w.shape, generator=generator),
+                b + scale * torch.randn(b.shape, generator=generator),
+            )
+
+    def forward(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning) -> ExpertOutput:
+        q = self.trunk(z, tau, cond)
+        r = self.router.routing_feature(cond.pooled, cond.phi, tau)
+        pi = self.router(r)
+        pi_sparse, ids = top_k_routing(pi, self.top_k)
+        velocity = combine_experts(self.experts, q, pi_sparse, ids, sparse=self.sparse_dispatch)
+        phase_logits = self.phase_head(r) if self.training else None  # training-only head
+        return ExpertOutput(velocity, pi=pi, pi_sparse=pi_sparse, topk=ids, phase_logits=phase_logits)
+
+
+# ----- priors and auxiliary losses (Sec. III-C) -------------------------------------------------
+
+
+def phase_priors(experts: int, eps: float) -> torch.Tensor:
+    """p^(y) for y = 0, 1, 2 as rows of a (3, M) matrix.
+
+    Phase y owns experts {m y, ..., m y + m - 1} with m = M // 3 (M = 6: {2y, 2y + 1}); they
+    share 1 - eps equally, the other M - m experts share eps equally.
+    """
+    m = experts // NUM_PHASES
+    if m < 1:
+        raise ValueError(f"need at least {NUM_PHASES} experts for phase priors, got {experts}")
+    priors = torch.full((NUM_PHASES, experts), eps / (experts - m))
+    for y in range(NUM_PHASES):
+        priors[y, m * y : m * (y + 1)] = (1.0 - eps) / m
+    return priors
+
+
+def phase_loss(phase_logits: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+    """L_phase = CE(Softmax(MLP_phase(r)), y), averaged over the batch."""
+    return F.cross_entropy(phase_logits, phase)
+
+
+def route_loss(pi: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L_route = KL(pi || p^(y)) = sum_i pi_i log(pi_i / p_i), on the full softmax, batch mean."""
+    return (pi * (pi.clamp_min(1e-12).log() - target.log())).sum(-1).mean()
+
+
+def smooth_loss(pi_t: torch.Tensor, pi_prev: torch.Tensor) -> torch.Tensor:
+    """L_smooth = ||pi_t - pi_{t-1}||_2^2 for adjacent frames of one episode, mean over pairs."""
+    return (pi_t - pi_prev).pow(2).sum(-1).mean()
+
+
+def load_balance_loss(pi: torch.Tensor) -> torch.Tensor:
+    """L_lb = KL(pi_bar || u), pi_bar = batch mean of pi, u uniform = sum_i pi_bar_i log(M pi_bar_i)."""
+    pi_bar = pi.mean(0)
+    return (pi_bar * (pi_bar.clamp_min(1e-12).log() + math.log(pi.shape[-1]))).sum()

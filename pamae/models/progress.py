@@ -1,0 +1,63 @@
+"""ProgressVLA-style baseline: dense expert + progress head + latent forward model + guidance.
+
+A reimplementation from the paper's description (the original code is unpublished):
+
+    progress head   P(l, o_0, o_t) = sigmoid(MLP([h_0^pool, h_t^pool])) in [0, 1], label t / (T - 1)
+    forward model   F(h_t^pool, a_chunk) = h_t^pool + MLP([h_t^pool, a_chunk])  ~  h_{t+H}^pool
+    guidance        at each Euler step, with a_hat = z - tau v (the clean chunk implied by v),
+                    v <- v - s * d P(h_0, F(h_t, a_hat)) / d a_hat
+
+The language l is inside both pooled contexts. Left open by the original and decided here:
+guidance differentiates with respect to the predicted clean chunk only (v is held fixed, so no
+backward pass through the expert), the forward model works in the pooled backbone space,
+and the guidance scale s is a config value.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from pamae.models.config import ACTION_DIM, ModelConfig
+from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput
+from pamae.models.flow import predicted_clean
+from pamae.models.layers import MLP
+
+
+class ProgressExpert(DenseExpert):
+    def __init__(self, variant: str, cfg: ModelConfig):
+        super().__init__(variant, cfg)
+        d = cfg.width
+        self.progress_head = MLP(2 * d, d, 1)
+        self.forward_model = MLP(d + cfg.horizon * ACTION_DIM, d, d)
+
+    def progress(self, pooled_first: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+        """P(l, o_0, o_t) in [0, 1], (B,)."""
+        return torch.sigmoid(self.progress_head(torch.cat([pooled_first, pooled], dim=-1))).squeeze(-1)
+
+    def predict_next(self, pooled: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+        """F(h_t^pool, a_chunk): the pooled context expected after executing the chunk."""
+        return pooled + self.forward_model(torch.cat([pooled, chunk.flatten(1)], dim=-1))
+
+    def guided_velocity(
+        self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor, scale: float
+    ) -> ExpertOutput:
+        """v - s * grad_a P(h_0, F(h_t, a_hat)): steers the chunk toward higher predicted progress."""
+        out = self.forward(z, tau, cond)
+        if scale == 0.0:
+            return out
+        with torch.enable_grad():
+            a_hat = predicted_clean(z, out.velocity, tau).detach().requires_grad_(True)
+            progress = self.progress(pooled_first, self.predict_next(cond.pooled, a_hat))
+            (grad,) = torch.autograd.grad(progress.sum(), a_hat)
+        return ExpertOutput(out.velocity - scale * grad)
+
+
+def progress_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """MSE between predicted progress in [0, 1] and the demo's t / (T - 1)."""
+    return F.mse_loss(predicted, target)
+
+
+def forward_model_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """MSE between F(h_t, a_chunk) and the pooled context H steps later (end-clipped)."""
+    return F.mse_loss(predicted, target)

@@ -1,0 +1,112 @@
+"""A flow-matching VLA = backbone f_enc + one action module (dense, labeled, progress or PAMAE).
+
+`VLA.encode` gives the context h_t (cacheable: the backbone is frozen in fine-tuning),
+`VLA.condition` packs it with state and phi, `VLA.velocity` is v_theta, `VLA.sample` runs the
+Euler integration of flow.py and returns the router output of every flow step.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from pamae.models.backbone import Backbone, pool_context
+from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput, LabeledExpert
+from pamae.models.flow import sample
+from pamae.models.pamae import PamaeExpert
+from pamae.models.progress import ProgressExpert
+
+
+def build_action_module(method: MethodConfig, cfg: ModelConfig) -> nn.Module:
+    if method.kind == "dense":
+        return DenseExpert(method.backbone, cfg)
+    if method.kind == "labeled":
+        return LabeledExpert(method.backbone, cfg)
+    if method.kind == "progress":
+        return ProgressExpert(method.backbone, cfg)
+    if method.kind == "pamae":
+        return PamaeExpert(method.backbone, cfg, method.experts, method.top_k, method.param_ratio)
+    raise ValueError(f"methods.{method.name}.kind: unknown kind {method.kind!r}")
+
+
+class VLA(nn.Module):
+    def __init__(self, method: MethodConfig, cfg: ModelConfig, vocab_size: int):
+        super().__init__()
+        self.method = method
+        self.cfg = cfg
+        self.backbone = Backbone(method.backbone, vocab_size, cfg)
+        self.action = build_action_module(method, cfg)
+
+    def encode(
+        self, images: torch.Tensor, tokens: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """h_t = f_enc(o_t, l, s_t) with its token mask; state is normalized."""
+        return self.backbone(images, tokens, state)
+
+    @staticmethod
+    def condition(
+        context: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, phi: torch.Tensor
+    ) -> Conditioning:
+        return Conditioning(context, mask, state, phi, pool_context(context, mask))
+
+    def velocity(
+        self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor | None = None
+    ) -> ExpertOutput:
+        """v_hat(z^tau, h_t); the progress method adds guidance when given h_0^pool."""
+        if isinstance(self.action, ProgressExpert) and pooled_first is not None:
+            return self.action.guided_velocity(z, tau, cond, pooled_first, self.method.guidance_scale)
+        return self.action(z, tau, cond)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        cond: Conditioning,
+        noise: torch.Tensor,
+        num_steps: int,
+        pooled_first: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, list[ExpertOutput]]:
+        """Normalized action chunk from noise (tau = 1 -> 0) and each flow step's expert output."""
+        outputs: list[ExpertOutput] = []
+
+        def velocity_fn(x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+            outputs.append(self.velocity(x, tau, cond, pooled_first))
+            return outputs[-1].velocity
+
+        return sample(velocity_fn, noise, num_steps), outputs
+
+    def freeze_backbone(self) -> None:
+        """Fine-tuning: the backbone is fixed (and in eval mode), only the action module trains."""
+        self.backbone.requires_grad_(False)
+        self.backbone.eval()
+
+    def train(self, mode: bool = True) -> VLA:
+        super().train(mode)
+        if not next(self.backbone.parameters()).requires_grad:
+            self.backbone.eval()
+        return self
+
+
+def load_pretrained(
+    model: VLA, pretrained: dict[str, torch.Tensor], noise: float, generator: torch.Generator
+) -> None:
+    """Fine-tuning init: copy a pretrained dense VLA's backbone and expert into `model`.
+
+    Dense-based modules take the dense weights and keep their new heads' init; PAMAE copies the
+    trunk and upcycles the output projection into its experts (pamae.PamaeExpert.upcycle).
+    """
+    backbone = {k.removeprefix("backbone."): v for k, v in pretrained.items() if k.startswith("backbone.")}
+    model.backbone.load_state_dict(backbone)
+    expert = {k.removeprefix("action."): v for k, v in pretrained.items() if k.startswith("action.")}
+    if isinstance(model.action, PamaeExpert):
+        dense = DenseExpert(model.method.backbone, model.cfg)
+        dense.load_state_dict(expert)
+        model.action.upcycle(dense, noise, generator)
+        return
+    missing, unexpected = model.action.load_state_dict(expert, strict=False)
+    new_heads = ("phase_head.", "progress_head.", "forward_model.")
+    bad = [k for k in missing if not k.startswith(new_heads)] + list(unexpected)
+    if bad:
+        raise ValueError(
+            f"pretrained checkpoint does not match the {model.method.kind} expert: keys {bad[:5]}"
+        )

@@ -1,0 +1,427 @@
+"""`pamae train`: pretrain a backbone + dense expert, or fine-tune a method with it frozen.
+
+    pamae train --stage pretrain --method pi0 --seed 0 --out OUT --demos D1 .. D5
+    pamae train --stage finetune --method pamae_pi0 --seed 0 --out OUT --demos D1 .. D5 \
+        --labels L1 .. L5 --init PRETRAIN_OUT/model.pt
+
+OUT receives config.yaml (the resolved configuration and arguments), losses.csv (every
+log_every steps: the total, each loss term and its weight), last.pt (every checkpoint_every
+steps, for --resume) and model.pt (written once, at the end: the run's product).
+
+Determinism: the model init, the batch order (a seeded permutation per epoch) and the noise
+and flow times (a generator seeded per step) are all functions of --seed and the step, so a
+resumed run reaches the same weights as an uninterrupted one. Fine-tuning reads the frozen
+backbone's context from per-store cache files (default: PRETRAIN_OUT/context_cache/, written
+at the end of pretraining; a missing file is computed and written once).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import functools
+import math
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import yaml
+from tqdm import tqdm
+
+from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.data.dataset import DemoData, FrameDataset, PairDataset, store_fingerprint
+from pamae.data.tokenizer import WordTokenizer
+from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from pamae.models.config import BACKBONES, MethodConfig, ModelConfig
+from pamae.models.context import (
+    ContextCache,
+    LiveContext,
+    backbone_digest,
+    cache_file,
+    compute_contexts,
+    concat_caches,
+    load_cache,
+    save_cache,
+)
+from pamae.models.normalize import Normalizer
+from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.schedule import loss_weights
+from pamae.models.vla import VLA, load_pretrained
+
+NORMALIZATION = {"pi0": "zscore", "pi05": "quantile"}
+TERMS = ("fm", "phase", "route", "smooth", "lb", "progress", "forward")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config", type=Path, default=DEFAULT_CONFIG, help="config file (default config.yaml)"
+    )
+    parser.add_argument("--scale", default=None, help="scale in the config (default: its `scale`)")
+    parser.add_argument(
+        "--method", required=True, help="a key of `methods:`, or pi0/pi05 with --stage pretrain"
+    )
+    parser.add_argument("--stage", choices=("pretrain", "finetune"), default="finetune")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, required=True, help="run directory to create")
+    parser.add_argument("--demos", type=Path, nargs="+", required=True, help="rendered stores, one per task")
+    parser.add_argument(
+        "--labels", type=Path, nargs="+", default=None, help="phase labels, one per store, same order"
+    )
+    parser.add_argument("--init", type=Path, default=None, help="pretrained model.pt (fine-tuning)")
+    parser.add_argument(
+        "--context-cache", type=Path, default=None, help="cache dir (default INIT_DIR/context_cache)"
+    )
+    parser.add_argument(
+        "--live-context", action="store_true", help="run the frozen backbone every step, no cache"
+    )
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--overwrite", action="store_true", help="delete an existing OUT first")
+
+
+# ----- deterministic streams ---------------------------------------------------------------
+
+
+def stream_seed(seed: int, stream: int, index: int) -> int:
+    return (seed * 1_000_003 + stream * 998_244_353 + index) % (2**63 - 1)
+
+
+@functools.lru_cache(maxsize=2)
+def epoch_order(seed: int, epoch: int, n: int) -> torch.Tensor:
+    return torch.randperm(n, generator=torch.Generator().manual_seed(stream_seed(seed, 1, epoch)))
+
+
+def batch_indices(seed: int, step: int, n: int, batch: int) -> torch.Tensor:
+    """Batch `step`: a slice of the seeded permutation of epoch step // (n // batch)."""
+    if n < batch:
+        raise ValueError(f"the training set has {n} items, fewer than batch_size {batch}")
+    epoch, position = divmod(step, n // batch)
+    return epoch_order(seed, epoch, n)[position * batch : (position + 1) * batch]
+
+
+def plain(value):
+    """Paths (also inside lists) as strings, for the YAML dump."""
+    if isinstance(value, list | tuple):
+        return [plain(v) for v in value]
+    return str(value) if isinstance(value, Path) else value
+
+
+def learning_rate(step: int, total: int, base: float, warmup: int) -> float:
+    """Linear warm-up, then cosine decay to 10% of the base rate."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    progress = (step - warmup) / max(total - warmup, 1)
+    return base * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
+
+
+HEADS = ("router.", "phase_head.", "progress_head.", "forward_model.")
+
+
+def parameter_groups(model: VLA, lr: float, head_lr: float) -> list[dict]:
+    """Trainable parameters in two groups: those that start from pretrained weights (lr) and the
+    freshly initialized router and heads (head_lr), which have further to travel."""
+    pretrained, heads = [], []
+    for name, param in model.action.named_parameters():
+        if param.requires_grad:
+            (heads if name.startswith(HEADS) else pretrained).append(param)
+    if next(model.backbone.parameters()).requires_grad:
+        pretrained = list(model.backbone.parameters()) + pretrained
+    groups = [{"params": pretrained, "lr": lr, "base_lr": lr}]
+    if heads:
+        groups.append({"params": heads, "lr": head_lr, "base_lr": head_lr})
+    return groups
+
+
+# ----- setup -------------------------------------------------------------------------------
+
+
+def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
+    """Config, scale, method and the stage's train settings; errors name the flag or key."""
+    config = load_config(args.config, args.scale)
+    scale = config["scale"]
+    settings = config["scales"][scale]
+    if "model" not in settings or "train" not in settings:
+        raise KeyError(f"{args.config}: scales.{scale} needs `model:` and `train:` blocks")
+    if args.stage == "pretrain":
+        if args.method not in BACKBONES:
+            raise ValueError(
+                f"--method {args.method!r}: pretraining takes a backbone variant, one of {BACKBONES}"
+            )
+        if args.init is not None:
+            raise ValueError("--init is for --stage finetune; pretraining starts from scratch")
+        method = MethodConfig.backbone_only(args.method)
+    else:
+        method = MethodConfig.from_config(config, args.method)
+        if args.init is None:
+            raise ValueError(f"--stage finetune --method {args.method} needs --init (a pretrained model.pt)")
+        if args.labels is None:
+            raise ValueError(
+                f"--stage finetune --method {args.method} needs --labels, one file per --demos store"
+            )
+    if args.labels is not None and len(args.labels) != len(args.demos):
+        raise ValueError(f"--labels: got {len(args.labels)} files for {len(args.demos)} --demos stores")
+    train = {**settings["train"], **settings["train"][args.stage]}
+    return config, scale, method, train
+
+
+def prepare_out(args: argparse.Namespace) -> Path | None:
+    """Refuse an existing OUT unless --resume/--overwrite; returns the checkpoint to resume from."""
+    out = args.out
+    if out.exists():
+        if args.resume:
+            if (out / "model.pt").exists():
+                print(f"{out}/model.pt exists: the run is complete, nothing to resume", file=sys.stderr)
+                return out / "model.pt"
+            return out / "last.pt" if (out / "last.pt").exists() else None
+        if not args.overwrite:
+            raise FileExistsError(
+                f"{out} already exists; pass --resume to continue it or --overwrite to replace it"
+            )
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    return None
+
+
+class LossLog:
+    """OUT/losses.csv; rows are buffered and written with each checkpoint, so the file never
+    runs ahead of the checkpoint a resume starts from."""
+
+    def __init__(self, path: Path, resume_step: int):
+        self.path = path
+        self.columns = ["step", "lr", "loss", *TERMS, *(f"w_{t}" for t in TERMS[1:])]
+        self.rows: list[dict] = []
+        kept = []
+        if resume_step > 0 and path.exists():
+            with path.open() as f:
+                kept = [row for row in csv.DictReader(f) if int(row["step"]) < resume_step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, self.columns)
+            writer.writeheader()
+            writer.writerows(kept)
+
+    def add(self, step: int, lr: float, loss: float, terms: dict, weights: dict) -> None:
+        row = {"step": step, "lr": f"{lr:.6g}", "loss": f"{loss:.6g}"}
+        row.update({t: f"{v.item():.6g}" for t, v in terms.items()})
+        row.update({f"w_{t}": f"{w:.6g}" for t, w in weights.items()})
+        self.rows.append(row)
+
+    def flush(self) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.columns).writerows(self.rows)
+        self.rows = []
+
+
+def build_cache(live: LiveContext, data: DemoData, files: list[Path]) -> ContextCache:
+    """h_t of every frame: read each store's cache file, computing (and writing) missing ones."""
+    parts = []
+    with tqdm(total=data.num_frames, desc="context cache", mininterval=5.0) as bar:
+        for source, path in zip(data.sources, files, strict=True):
+            if path.exists():
+                parts.append(load_cache(path, source.stop - source.start))
+                bar.update(source.stop - source.start)
+                continue
+            part = compute_contexts(live, source.start, source.stop, progress=bar.update)
+            save_cache(path, part)
+            parts.append(part)
+    return concat_caches(parts)
+
+
+@dataclass
+class Setup:
+    """What the training loop needs, built differently by the two stages."""
+
+    model: VLA
+    normalizer: Normalizer
+    tokenizer: WordTokenizer
+    data: DemoData
+    dataset: FrameDataset
+    t95: float
+    image_size: int
+    contexts: Callable | None = None  # fine-tuning: global frame index -> (h_t, mask)
+
+
+def setup_pretrain(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig) -> Setup:
+    """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on these demos."""
+    data = DemoData(args.demos, args.labels, load_images=True)
+    tokenizer = WordTokenizer.build(data.instructions)
+    normalizer = Normalizer.fit(NORMALIZATION[method.backbone], data.state.numpy(), data.action.numpy())
+    model = VLA(method, cfg, len(tokenizer))
+    t95 = data.t95()
+    dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95)
+    return Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
+
+
+def check_init(
+    args: argparse.Namespace, init: dict, method: MethodConfig, cfg: ModelConfig, scale: str
+) -> None:
+    where = f"--init {args.init}"
+    if init.get("stage") != "pretrain":
+        raise CheckpointError(f"{where}: expected a pretraining checkpoint, got stage {init.get('stage')!r}")
+    if init["method"]["backbone"] != method.backbone:
+        raise CheckpointError(
+            f"{where}: backbone {init['method']['backbone']!r}, "
+            f"but methods.{method.name}.backbone is {method.backbone!r}"
+        )
+    if init["model_config"] != cfg.to_dict():
+        raise CheckpointError(f"{where}: model sizes differ from scales.{scale}.model in {args.config}")
+
+
+def setup_finetune(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict) -> Setup:
+    """The pretrained VLA with its action module replaced by the method's, backbone frozen;
+    vocabulary and normalizer come from pretraining, T95 from these demos."""
+    tokenizer = WordTokenizer(init["vocab"])
+    normalizer = Normalizer.from_dict(init["normalizer"])
+    model = VLA(method, cfg, len(tokenizer))
+    load_pretrained(
+        model,
+        init["model"],
+        method.upcycle_noise,
+        torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)),
+    )
+    model.freeze_backbone()
+    files = None
+    if not args.live_context:
+        cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
+        key = backbone_digest(model, tokenizer.vocab)
+        files = [cache_file(cache_dir, key, store_fingerprint(root)) for root in args.demos]
+    data = DemoData(args.demos, args.labels, load_images=files is None or not all(f.exists() for f in files))
+    if not data.has_labels:
+        raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
+    t95 = data.t95()
+    dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95)
+    live = LiveContext(model, dataset, normalizer) if data.images is not None else None
+    if files is None:
+        contexts = live
+    else:
+        contexts = build_cache(live, data, files)
+        data.images = None  # the cache replaces the images; free them
+    return Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
+
+
+def restore(
+    path: Path, args: argparse.Namespace, scale: str, method: MethodConfig, setup: Setup, optimizer
+) -> int:
+    """Load model, optimizer and RNG from a checkpoint of this same run; returns its step."""
+    state = load_checkpoint(path)
+    expected = {"stage": args.stage, "seed": args.seed, "scale": scale, "name": method.name}
+    found = {"stage": state.get("stage"), "seed": state.get("seed"), "scale": state.get("scale")}
+    found["name"] = state["method"]["name"]
+    if found != expected:
+        raise CheckpointError(f"{path} belongs to another run: {found}, this run is {expected}")
+    setup.model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["rng"]["torch"])
+    return int(state["step"])
+
+
+# ----- the run -----------------------------------------------------------------------------
+
+
+def run(args: argparse.Namespace) -> None:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config, scale, method, train = resolve(args)
+    cfg = ModelConfig.from_config(config, scale)
+    init = load_checkpoint(args.init) if args.stage == "finetune" else None
+    if init is not None:
+        check_init(args, init, method, cfg, scale)
+    resume_from = prepare_out(args)
+    if resume_from is not None and resume_from.name == "model.pt":
+        return
+    torch.manual_seed(args.seed)
+    setup = setup_pretrain(args, method, cfg) if init is None else setup_finetune(args, method, cfg, init)
+    model = setup.model
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
+    optimizer = torch.optim.AdamW(groups, weight_decay=train["weight_decay"])
+    total, batch_size = int(train["steps"]), int(train["batch_size"])
+    start = 0 if resume_from is None else restore(resume_from, args, scale, method, setup, optimizer)
+    if start:
+        print(f"resuming {args.out} at step {start}/{total}", file=sys.stderr)
+    run_args = {k: plain(v) for k, v in vars(args).items() if not callable(v)}
+    (args.out / "config.yaml").write_text(
+        yaml.safe_dump({"args": run_args, "config": config}, sort_keys=False)
+    )
+
+    def payload(step: int) -> dict:
+        return {
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "step": step,
+            "total_steps": total,
+            "rng": {"torch": torch.get_rng_state()},
+            "config": config,
+            "scale": scale,
+            "stage": args.stage,
+            "seed": args.seed,
+            "method": method.to_dict(),
+            "model_config": cfg.to_dict(),
+            "normalizer": setup.normalizer.to_dict(),
+            "t95": setup.t95,
+            "vocab": setup.tokenizer.vocab,
+            "image_size": setup.image_size,
+            "demos": plain(args.demos),
+            "labels": plain(args.labels or []),
+            "init": str(args.init or ""),
+        }
+
+    log = LossLog(args.out / "losses.csv", start)
+    model.train()
+    last_good, t0 = start, time.time()
+    bar = tqdm(
+        range(start, total), initial=start, total=total, desc=f"{args.stage} {method.name}", mininterval=2.0
+    )
+    for step in bar:
+        factor = learning_rate(step, total, 1.0, int(train["warmup_steps"]))
+        for group in optimizer.param_groups:
+            group["lr"] = group["base_lr"] * factor
+        lr = train["lr"] * factor
+        batch = setup.dataset.__getitems__(
+            batch_indices(args.seed, step, len(setup.dataset), batch_size).tolist()
+        )
+        generator = torch.Generator().manual_seed(stream_seed(args.seed, 2, step))
+        if init is None:
+            weights = {}
+            loss, terms = pretrain_loss(model, batch, setup.normalizer, generator)
+        else:
+            weights = loss_weights(method, step, total)
+            loss, terms = finetune_loss(model, batch, setup.contexts, setup.normalizer, weights, generator)
+        if not torch.isfinite(loss):
+            log.add(step, lr, loss.item(), terms, weights)
+            log.flush()
+            values = ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
+            raise FloatingPointError(
+                f"{args.out}: non-finite loss at step {step} ({values}); training stopped. "
+                f"The last good checkpoint, {args.out / 'last.pt'} (step {last_good}), is untouched."
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, train["grad_clip"])
+        optimizer.step()
+        if step % train["log_every"] == 0 or step + 1 == total:
+            log.add(step, lr, loss.item(), terms, weights)
+            bar.set_postfix(loss=f"{loss.item():.4f}", refresh=False)
+        if (step + 1) % train["checkpoint_every"] == 0 or step + 1 == total:
+            log.flush()
+            save_checkpoint(args.out / "last.pt", payload(step + 1))
+            last_good = step + 1
+    bar.close()
+    frames = (total - start) * batch_size * (1 if init is None else 2)
+    print(f"{args.stage} {method.name}: {frames / max(time.time() - t0, 1e-9):.1f} frames/s", file=sys.stderr)
+    final = payload(total)
+    if init is None:
+        write_pretrain_cache(setup, args.out / "context_cache")
+    save_checkpoint(args.out / "model.pt", final)
+
+
+def write_pretrain_cache(setup: Setup, cache_dir: Path) -> None:
+    """After pretraining, write the now-frozen backbone's context for the training stores, so
+    the fine-tuning runs of this backbone read it instead of recomputing it."""
+    setup.model.freeze_backbone()
+    key = backbone_digest(setup.model, setup.tokenizer.vocab)
+    files = [cache_file(cache_dir, key, source.fingerprint) for source in setup.data.sources]
+    build_cache(LiveContext(setup.model, setup.dataset, setup.normalizer), setup.data, files)

@@ -1,0 +1,105 @@
+"""Small synthetic demo stores + phase labels for the policy tests (no simulator needed)."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+from PIL import Image
+
+from pamae.config import DEFAULT_CONFIG
+from pamae.data.store import write_store
+
+INSTRUCTIONS = ("put the red cube in the purple bin", "open the drawer, then close it")
+
+
+def png(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(array).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def make_store(
+    root: Path, task_index: int, episodes: int = 3, lengths=(9, 14), image_size: int = 32, seed: int = 0
+) -> tuple[Path, Path]:
+    """A rendered store under root/demos and its label file root/labels.parquet."""
+    rng = np.random.default_rng(seed)
+    frames, rows, labels, start = [], [], [], 0
+    for e in range(episodes):
+        n = int(rng.integers(lengths[0], lengths[1] + 1))
+        t = np.arange(n)
+        closed = (t >= n // 3) & (t < 2 * n // 3)
+        gripper = np.where(closed, 0.1, 1.0).astype(np.float32)
+        state = rng.normal(size=(n, 9)).astype(np.float32)
+        state[:, 7], state[:, 8] = gripper * 0.04, -gripper * 0.04
+        action = rng.uniform(-1, 1, size=(n, 7)).astype(np.float32)
+        action[:, 6] = np.where(closed, 1.0, -1.0)
+        phase = np.where(t < n // 3, 0, np.where(t < 2 * n // 3, 1, 2))
+        images = rng.integers(0, 255, size=(n, 2, image_size, image_size, 3), dtype=np.uint8)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "index": start + t,
+                    "episode_index": np.full(n, e),
+                    "frame_index": t,
+                    "timestamp": (t / 20).astype(np.float32),
+                    "task_index": np.full(n, task_index),
+                    "observation.state": list(state),
+                    "action": list(action),
+                    "sim_state": list(np.zeros((n, 3))),
+                    "observation.eef_pos": list(state[:, :3]),
+                    "observation.gripper": gripper,
+                    "expert_stage": phase,
+                    "observation.images.agentview": [png(im[0]) for im in images],
+                    "observation.images.wrist": [png(im[1]) for im in images],
+                }
+            )
+        )
+        rows.append(
+            {
+                "episode_index": e,
+                "length": n,
+                "seed": seed * 100 + e,
+                "success": True,
+                "instruction": INSTRUCTIONS[(task_index + e) % len(INSTRUCTIONS)],
+                "task_index": task_index,
+                "model_file": "<mujoco/>",
+                "ep_meta": json.dumps({}),
+                "dataset_from_index": start,
+                "dataset_to_index": start + n,
+            }
+        )
+        labels.append(pd.DataFrame({"episode_index": np.full(n, e), "frame_index": t, "phase": phase}))
+        start += n
+    store = Path(root) / "demos"
+    write_store(store, {"fps": 20, "env_args": {}}, pd.DataFrame(rows), pd.concat(frames, ignore_index=True))
+    label_file = Path(root) / "labels.parquet"
+    pq.write_table(
+        pa.Table.from_pandas(pd.concat(labels, ignore_index=True), preserve_index=False), label_file
+    )
+    return store, label_file
+
+
+def make_stores(root: Path, count: int = 2, **kwargs) -> tuple[list[Path], list[Path]]:
+    made = [make_store(Path(root) / f"task{k}", k, seed=k, **kwargs) for k in range(count)]
+    return [m[0] for m in made], [m[1] for m in made]
+
+
+def tiny_config(
+    path: Path, pretrain_steps: int = 6, finetune_steps: int = 6, checkpoint_every: int = 3
+) -> Path:
+    """config.yaml with its smoke scale shrunk further, for training tests."""
+    config = yaml.safe_load(Path(DEFAULT_CONFIG).read_text())
+    config["scale"] = "smoke"
+    train = config["scales"]["smoke"]["train"]
+    train["pretrain"].update(steps=pretrain_steps, batch_size=4, warmup_steps=1)
+    train["finetune"].update(steps=finetune_steps, batch_size=4, warmup_steps=1)
+    train.update(checkpoint_every=checkpoint_every, log_every=1)
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path

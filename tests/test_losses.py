@@ -1,0 +1,104 @@
+"""Each loss of Sec. III-C and the two-stage schedule on cases computed by hand."""
+
+import math
+
+import pytest
+import torch
+
+from pamae.models.config import MethodConfig
+from pamae.models.pamae import load_balance_loss, phase_loss, phase_priors, route_loss, smooth_loss
+from pamae.models.progress import forward_model_loss, progress_loss
+from pamae.models.schedule import anneal_factor, loss_weights
+
+
+def test_phase_priors_for_six_experts():
+    p = phase_priors(6, 0.1)
+    assert p.shape == (3, 6)
+    torch.testing.assert_close(p.sum(1), torch.ones(3))
+    torch.testing.assert_close(p[0], torch.tensor([0.45, 0.45, 0.025, 0.025, 0.025, 0.025]))
+    torch.testing.assert_close(p[2], torch.tensor([0.025, 0.025, 0.025, 0.025, 0.45, 0.45]))
+    with pytest.raises(ValueError):
+        phase_priors(2, 0.1)
+
+
+def test_phase_loss_is_cross_entropy():
+    assert phase_loss(torch.zeros(2, 3), torch.tensor([0, 2])).item() == pytest.approx(math.log(3))
+    logits = torch.tensor([[math.log(2.0), 0.0, 0.0]])  # p = [1/2, 1/4, 1/4]
+    assert phase_loss(logits, torch.tensor([1])).item() == pytest.approx(math.log(4))
+
+
+def test_route_loss_is_kl_pi_to_prior():
+    pi, p = torch.tensor([[0.5, 0.5]]), torch.tensor([[0.25, 0.75]])
+    expected = 0.5 * math.log(0.5 / 0.25) + 0.5 * math.log(0.5 / 0.75)
+    assert route_loss(pi, p).item() == pytest.approx(expected)
+    # direction: KL(pi || p), not KL(p || pi)
+    reverse = 0.25 * math.log(0.25 / 0.5) + 0.75 * math.log(0.75 / 0.5)
+    assert route_loss(pi, p).item() != pytest.approx(reverse)
+    uniform = torch.full((1, 6), 1 / 6)
+    by_hand = (2 / 6) * math.log((1 / 6) / 0.45) + (4 / 6) * math.log((1 / 6) / 0.025)
+    assert route_loss(uniform, phase_priors(6, 0.1)[:1]).item() == pytest.approx(by_hand, rel=1e-5)
+    assert route_loss(p, p).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_smooth_loss_over_adjacent_pairs():
+    pi_t = torch.tensor([[1.0, 0.0], [0.5, 0.5]])
+    pi_prev = torch.tensor([[0.5, 0.5], [0.5, 0.5]])
+    assert smooth_loss(pi_t, pi_prev).item() == pytest.approx((0.25 + 0.25 + 0.0) / 2)
+
+
+def test_load_balance_loss():
+    collapsed = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+    assert load_balance_loss(collapsed).item() == pytest.approx(math.log(2))
+    balanced = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # each sample sure, but the batch uses both equally
+    assert load_balance_loss(balanced).item() == pytest.approx(0.0, abs=1e-7)
+    skewed = torch.tensor([[0.75, 0.25]])
+    assert load_balance_loss(skewed).item() == pytest.approx(0.75 * math.log(1.5) + 0.25 * math.log(0.5))
+
+
+def test_progress_losses_are_mse():
+    assert progress_loss(torch.tensor([0.5, 1.0]), torch.tensor([0.0, 1.0])).item() == pytest.approx(0.125)
+    assert forward_model_loss(torch.ones(1, 4), torch.zeros(1, 4)).item() == pytest.approx(1.0)
+
+
+def pamae_method(**kwargs):
+    values = dict(
+        stage1_fraction=0.2,
+        anneal_fraction=0.3,
+        anneal_to=0.1,
+        lambda_b1=0.001,
+        lambda_phase=0.1,
+        lambda_route=0.5,
+        lambda_smooth=0.2,
+        lambda_lb=0.01,
+    )
+    values.update(kwargs)
+    return MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", **values)
+
+
+def test_schedule_breakpoints():
+    m = pamae_method()
+    # Stage 1 = steps 0..19 of 100: L_fm + lambda_b1 L_lb only
+    assert loss_weights(m, 0, 100) == {"phase": 0.0, "route": 0.0, "smooth": 0.0, "lb": 0.001}
+    assert loss_weights(m, 19, 100)["route"] == 0.0
+    # Stage 2 starts at 20 with the full weights
+    assert loss_weights(m, 20, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
+    # anneal begins after 70% of Stage 2: 20 + 0.7 * 80 = 76
+    assert loss_weights(m, 76, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
+    halfway = loss_weights(m, 88, 100)  # (88 - 76) / 24 = 0.5 -> factor 0.55
+    assert halfway == pytest.approx({"phase": 0.055, "route": 0.275, "smooth": 0.2, "lb": 0.0055})
+    # at the end: 10% of the initial values; L_smooth unchanged
+    assert loss_weights(m, 100, 100) == pytest.approx(
+        {"phase": 0.01, "route": 0.05, "smooth": 0.2, "lb": 0.001}
+    )
+
+
+def test_schedule_without_stage_one_and_ablations():
+    no_s1 = pamae_method(stage1_fraction=0.0)
+    assert loss_weights(no_s1, 0, 100)["route"] == 0.5
+    assert anneal_factor(70, 0, 100, 0.3, 0.1) == 1.0 and anneal_factor(
+        85, 0, 100, 0.3, 0.1
+    ) == pytest.approx(0.55)
+    assert loss_weights(pamae_method(lambda_route=0.0), 50, 100)["route"] == 0.0
+    labeled = MethodConfig(name="l", backbone="pi0", kind="labeled", lambda_phase=0.1, stage1_fraction=0.2)
+    assert loss_weights(labeled, 10, 100)["phase"] == 0.0 and loss_weights(labeled, 30, 100)["phase"] == 0.1
+    assert loss_weights(MethodConfig(name="d", backbone="pi0", kind="dense"), 5, 10) == {}

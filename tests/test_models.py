@@ -1,0 +1,232 @@
+"""Backbone variants, adaRMSNorm, normalizers, phi, tokenizer, summary and the inference API."""
+
+import numpy as np
+import pytest
+import torch
+
+from pamae.config import load_config
+from pamae.data.tokenizer import WordTokenizer
+from pamae.models.backbone import Backbone
+from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.expert import Conditioning, DenseExpert
+from pamae.models.layers import AdaRMSNorm, RMSNorm
+from pamae.models.normalize import Normalizer, discretize, undiscretize
+from pamae.models.phase import episode_phi, gripper_opening, length_t95, phi_step
+from pamae.models.policy import Policy
+from pamae.models.summary import summary_rows
+from pamae.models.vla import VLA
+
+torch.set_num_threads(1)
+CFG = ModelConfig(
+    width=16,
+    heads=2,
+    mlp_ratio=2,
+    backbone_layers=1,
+    expert_layers=1,
+    expert_width=16,
+    image_channels=(4, 8),
+    image_grid=2,
+    horizon=4,
+    max_tokens=5,
+    state_bins=256,
+    flow_steps=3,
+)
+
+
+def test_ada_rms_norm_at_init_is_rms_norm():
+    x, cond = torch.randn(3, 5, 8), torch.randn(3, 4)
+    normed, gate = AdaRMSNorm(8, 4)(x, cond)
+    torch.testing.assert_close(normed, RMSNorm(8)(x))
+    assert torch.equal(gate, torch.zeros(3, 1, 8))
+    rms = RMSNorm(2)(torch.tensor([[3.0, 4.0]]))  # rms = sqrt((9 + 16) / 2)
+    torch.testing.assert_close(rms, torch.tensor([[3.0, 4.0]]) / 12.5**0.5)
+
+
+def test_state_discretization_round_trips_within_one_bin():
+    x = torch.linspace(-1, 1, 2001)
+    ids = discretize(x, 256)
+    assert ids.min() == 0 and ids.max() == 255 and bool((ids[1:] >= ids[:-1]).all())
+    assert (undiscretize(ids, 256) - x).abs().max() <= 1 / 256 + 1e-6  # half a bin width (2/256)
+    assert discretize(torch.tensor([-5.0, 5.0]), 256).tolist() == [0, 255]  # clipped
+
+
+@pytest.mark.parametrize("mode", ["zscore", "quantile"])
+def test_normalizers_round_trip(mode):
+    rng = np.random.default_rng(0)
+    state, action = rng.normal(2, 3, size=(500, 9)), rng.uniform(-1, 1, size=(500, 7))
+    norm = Normalizer.fit(mode, state, action)
+    x = torch.as_tensor(state[:10], dtype=torch.float32)
+    torch.testing.assert_close(norm.unnormalize("state", norm.normalize("state", x)), x, atol=1e-5, rtol=1e-5)
+    again = Normalizer.from_dict(norm.to_dict())
+    torch.testing.assert_close(again.normalize("action", x[:, :7]), norm.normalize("action", x[:, :7]))
+    if mode == "quantile":
+        q01 = torch.as_tensor(np.quantile(action, 0.01, axis=0), dtype=torch.float32)
+        q99 = torch.as_tensor(np.quantile(action, 0.99, axis=0), dtype=torch.float32)
+        torch.testing.assert_close(norm.normalize("action", q01), -torch.ones(7), atol=1e-5, rtol=0)
+        torch.testing.assert_close(norm.normalize("action", q99), torch.ones(7), atol=1e-5, rtol=0)
+    else:
+        z = norm.normalize("state", torch.as_tensor(state, dtype=torch.float32))
+        torch.testing.assert_close(z.mean(0), torch.zeros(9), atol=1e-4, rtol=0)
+
+
+def inputs(b=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    images = torch.randint(0, 255, (b, 2, 32, 32, 3), generator=g, dtype=torch.uint8)
+    tokens = torch.tensor([[2, 3, 4, 0, 0]] * b)
+    return images, tokens, torch.randn(b, 9, generator=g)
+
+
+def test_backbone_variants_differ_in_state_tokens():
+    torch.manual_seed(0)
+    pi0, pi05 = Backbone("pi0", 10, CFG), Backbone("pi05", 10, CFG)
+    images, tokens, state = inputs()
+    ctx0, mask0 = pi0(images, tokens, state)
+    ctx5, mask5 = pi05(images, tokens, state)
+    assert ctx0.shape == (2, 2 * 4 + 5, 16) and ctx5.shape == (2, 2 * 4 + 5 + 9, 16)
+    assert mask0[0].tolist() == [True] * 8 + [True] * 3 + [False] * 2
+    torch.testing.assert_close(pi0(images, tokens, state + 1.0)[0], ctx0)  # pi0: no state in the prefix
+    assert not torch.allclose(pi05(images, tokens, state + 1.0)[0], ctx5)  # pi05: discretized state tokens
+
+
+def test_expert_variants_condition_differently():
+    torch.manual_seed(0)
+    context = torch.randn(2, 6, 16)
+    cond = Conditioning(
+        context, torch.ones(2, 6, dtype=torch.bool), torch.randn(2, 9), torch.rand(2, 4), context.mean(1)
+    )
+    moved = Conditioning(context, cond.context_mask, cond.state + 1.0, cond.phi, cond.pooled)
+    z, tau = torch.randn(2, 4, 7), torch.tensor([0.3, 0.9])
+    pi0, pi05 = DenseExpert("pi0", CFG), DenseExpert("pi05", CFG)
+    assert not torch.allclose(
+        pi0(z, tau, cond).velocity, pi0(z, tau, moved).velocity
+    )  # state token in suffix
+    torch.testing.assert_close(
+        pi05(z, tau, cond).velocity, pi05(z, tau, moved).velocity
+    )  # state via prefix only
+    # pi05 at init: zero gates make every block the identity, so the context cannot matter yet
+    other = Conditioning(torch.randn(2, 6, 16), cond.context_mask, cond.state, cond.phi, cond.pooled)
+    torch.testing.assert_close(pi05(z, tau, cond).velocity, pi05(z, tau, other).velocity)
+    assert not torch.allclose(pi0(z, tau, cond).velocity, pi0(z, tau, other).velocity)
+
+
+def test_phi_by_hand():
+    gripper = np.array([1.0, 0.5, 0.2])
+    actions = np.zeros((3, 7))
+    actions[0, :2] = [3.0, 4.0]
+    phi = episode_phi(gripper, actions, t95=2.0)
+    np.testing.assert_allclose(
+        phi, [[1.0, 0.0, 0.0, 0.0], [0.5, -0.5, 5.0, 0.5], [0.2, -0.3, 0.0, 1.0]], atol=1e-6
+    )
+    np.testing.assert_allclose(phi_step(1, 0.5, 1.0, actions[0], 2.0), phi[1])
+    np.testing.assert_allclose(phi_step(7, 0.2, 0.2, actions[1], 2.0)[3], 1.0)  # rho clipped at 1
+    assert length_t95(np.arange(1, 101)) == pytest.approx(95.05)
+    state = np.zeros(9)
+    state[7:] = [0.02, -0.02]
+    assert gripper_opening(state) == pytest.approx(0.5)
+
+
+def test_tokenizer_is_deterministic():
+    tok = WordTokenizer.build(["Put the red cube in the bin.", "open the drawer"])
+    assert tok.vocab == ["<pad>", "<unk>", "bin", "cube", "drawer", "in", "open", "put", "red", "the"]
+    assert tok.encode("put the BLUE cube", 6).tolist() == [7, 9, 1, 3, 0, 0]
+    assert tok.encode("put the red cube in the bin", 3).tolist() == [7, 9, 8]
+
+
+@pytest.mark.parametrize("scale", ["smoke", "cpu", "paper"])
+def test_summary_ratio_is_about_one_and_a_half(scale):
+    config = load_config(scale=scale)
+    rows = {r["method"]: r for r in summary_rows(config, scale, 64)}
+    for name in ("pamae_pi0", "pamae_pi05"):
+        assert rows[name]["ratio"] == pytest.approx(1.5, abs=0.03)
+        assert rows[name]["trainable"] == rows[name]["action"]  # backbone frozen
+    assert rows["pi0"]["ratio"] == 1.0
+
+
+def fake_checkpoint(method: MethodConfig, seed=0) -> dict:
+    torch.manual_seed(seed)
+    tok = WordTokenizer.build(["put the red cube in the bin"])
+    rng = np.random.default_rng(0)
+    norm = Normalizer.fit("zscore", rng.normal(size=(50, 9)), rng.uniform(-1, 1, size=(50, 7)))
+    model = VLA(method, CFG, len(tok))
+    return {
+        "stage": "finetune",
+        "model": model.state_dict(),
+        "method": method.to_dict(),
+        "model_config": CFG.to_dict(),
+        "vocab": tok.vocab,
+        "normalizer": norm.to_dict(),
+        "t95": 20.0,
+        "image_size": 32,
+    }
+
+
+def observation():
+    rng = np.random.default_rng(1)
+    return {
+        "agentview": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+        "wrist": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+        "state": rng.normal(size=9).astype(np.float32),
+        "instruction": "put the red cube in the bin",
+    }
+
+
+def test_predict_chunk_pamae_reports_routing():
+    method = MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", experts=6, top_k=3)
+    policy = Policy(fake_checkpoint(method))
+    assert policy.needs_images
+    policy.reset(seed=3)
+    actions, routing = policy.predict_chunk(observation(), {"t": 0})
+    assert actions.shape == (4, 7) and actions.dtype == np.float32 and np.abs(actions).max() <= 1.0
+    assert (
+        routing["weights"].shape == (3, 6)
+        and routing["probs"].shape == (3, 6)
+        and routing["topk"].shape == (3, 3)
+    )
+    np.testing.assert_allclose(routing["weights"].sum(1), 1.0, atol=1e-6)
+    assert ((routing["weights"] > 0).sum(1) == 3).all()
+    np.testing.assert_allclose(routing["tau"], [1.0, 2 / 3, 1 / 3], atol=1e-6)
+    policy.reset(seed=3)
+    again, _ = policy.predict_chunk(observation(), {"t": 0})
+    np.testing.assert_array_equal(actions, again)  # same seed, same chunk
+    later, _ = policy.predict_chunk(observation(), {"t": 5, "prev_gripper": 1.0, "prev_action": np.ones(7)})
+    assert later.shape == (4, 7)
+    with pytest.raises(ValueError, match="prev_gripper"):
+        policy.predict_chunk(observation(), {"t": 5})
+    bad = dict(observation(), wrist=np.zeros((16, 16, 3), np.uint8))
+    with pytest.raises(ValueError, match="wrist"):
+        policy.predict_chunk(bad, {"t": 0})
+
+
+@pytest.mark.parametrize("kind", ["dense", "labeled", "progress"])
+def test_predict_chunk_other_methods(kind):
+    method = MethodConfig(name=kind, backbone="pi0", kind=kind, guidance_scale=0.5)
+    policy = Policy(fake_checkpoint(method))
+    policy.reset(0)
+    actions, routing = policy.predict_chunk(observation(), {"t": 0})
+    assert actions.shape == (4, 7) and routing is None
+    if kind == "progress":
+        policy.reset(0)
+        with pytest.raises(ValueError, match="t = 0"):
+            policy.predict_chunk(observation(), {"t": 3, "prev_gripper": 1.0, "prev_action": np.zeros(7)})
+
+
+def test_progress_guidance_raises_predicted_progress():
+    from pamae.models.progress import ProgressExpert
+
+    torch.manual_seed(0)
+    expert = ProgressExpert("pi0", CFG)
+    context = torch.randn(3, 6, 16)
+    cond = Conditioning(
+        context, torch.ones(3, 6, dtype=torch.bool), torch.randn(3, 9), torch.rand(3, 4), context.mean(1)
+    )
+    first = torch.randn(3, 16)
+    noise = torch.randn(3, 4, 7, generator=torch.Generator().manual_seed(0))
+
+    def final_progress(scale):
+        from pamae.models.flow import sample
+
+        chunk = sample(lambda x, tau: expert.guided_velocity(x, tau, cond, first, scale).velocity, noise, 5)
+        return expert.progress(first, expert.predict_next(cond.pooled, chunk)).detach()
+
+    plain, guided = final_progress(0.0), final_progress(2.0)
+    assert (guided > plain).all()

@@ -1,0 +1,275 @@
+"""`pamae train`: pretrain / fine-tune runs, checkpoints, resume, context cache, errors."""
+
+import argparse
+import csv
+
+import numpy as np
+import pytest
+import torch
+from _policy_data import make_stores, tiny_config
+
+import pamae.data.dataset as dataset_module
+import pamae.train as train
+from pamae.config import load_config
+from pamae.data.dataset import DemoData, PairDataset
+from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
+from pamae.models.config import MethodConfig
+from pamae.models.context import LiveContext, compute_contexts
+from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.policy import load_policy
+from pamae.models.schedule import loss_weights
+from pamae.models.vla import VLA, load_pretrained
+
+torch.set_num_threads(1)
+
+
+def train_args(config, stage, method, out, demos, labels=None, init=None, *extra):
+    argv = ["--config", str(config), "--stage", stage, "--method", method, "--out", str(out)]
+    argv += ["--demos", *map(str, demos)]
+    if labels:
+        argv += ["--labels", *map(str, labels)]
+    if init:
+        argv += ["--init", str(init)]
+    parser = argparse.ArgumentParser()
+    train.add_arguments(parser)
+    return parser.parse_args(argv + list(extra))
+
+
+def run(*a, **kw):
+    train.run(train_args(*a, **kw))
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    demos, labels = make_stores(root, count=2, image_size=32)
+    config = tiny_config(root / "config.yaml")
+    run(config, "pretrain", "pi0", root / "pre0", demos)
+    run(config, "pretrain", "pi05", root / "pre05", demos)
+    return {"root": root, "demos": demos, "labels": labels, "config": config}
+
+
+def finetune(world, method, out, *extra):
+    backbone = "pre05" if method.endswith("pi05") else "pre0"
+    init = world["root"] / backbone / "model.pt"
+    run(world["config"], "finetune", method, out, world["demos"], world["labels"], init, *extra)
+
+
+def weights(path):
+    return torch.load(path, weights_only=True)["model"]
+
+
+def assert_same_weights(a, b, atol=0.0):
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], atol=atol, rtol=0, msg=key)
+
+
+def test_pretrain_outputs(world):
+    out = world["root"] / "pre0"
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt["stage"] == "pretrain" and ckpt["step"] == 6 and ckpt["method"]["kind"] == "dense"
+    assert (
+        ckpt["normalizer"]["mode"] == "zscore" and ckpt["vocab"][:2] == ["<pad>", "<unk>"] and ckpt["t95"] > 0
+    )
+    assert load_checkpoint(world["root"] / "pre05" / "model.pt")["normalizer"]["mode"] == "quantile"
+    assert len(list((out / "context_cache").glob("context-*.pt"))) == 2
+    rows = list(csv.DictReader((out / "losses.csv").open()))
+    assert [int(r["step"]) for r in rows] == list(range(6)) and all(float(r["fm"]) > 0 for r in rows)
+    assert (out / "config.yaml").exists() and (out / "last.pt").exists()
+    actions, routing = load_policy(out / "model.pt").predict_chunk(observation(), {"t": 0})
+    assert actions.shape == (16, 7) and routing is None
+
+
+def observation():
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
+    state = rng.normal(size=9)
+    return {
+        "agentview": images[0],
+        "wrist": images[1],
+        "state": state,
+        "instruction": "put the red cube in the bin",
+    }
+
+
+TERMS = {
+    "pi0": [],
+    "pi0_labeled": ["phase"],
+    "progressvla": ["progress", "forward"],
+    "pamae_pi0": ["phase", "route", "smooth", "lb"],
+    "pi05": [],
+    "pamae_pi05": ["phase", "route", "smooth", "lb"],
+}
+
+
+@pytest.mark.parametrize("method", list(TERMS))
+def test_finetune_each_method_reads_the_pretrain_cache(world, method, monkeypatch):
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("fine-tuning decoded images although the pretraining cache exists")
+
+    monkeypatch.setattr(dataset_module, "decode_images", no_decoding)
+    out = world["root"] / f"ft_{method}"
+    finetune(world, method, out)
+    rows = list(csv.DictReader((out / "losses.csv").open()))
+    assert len(rows) == 6
+    for term in ["fm", *TERMS[method]]:
+        assert all(r[term] != "" for r in rows), term
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt["stage"] == "finetune" and ckpt["method"]["name"] == method
+    init = load_checkpoint(world["root"] / ("pre05" if method.endswith("pi05") else "pre0") / "model.pt")
+    for key, value in ckpt["model"].items():  # the backbone stayed frozen
+        if key.startswith("backbone."):
+            assert torch.equal(value, init["model"][key]), key
+    policy = load_policy(out / "model.pt")
+    policy.reset(1)
+    actions, routing = policy.predict_chunk(observation(), {"t": 0})
+    assert actions.shape == (16, 7)
+    assert (routing is not None) == method.startswith("pamae")
+
+
+@pytest.mark.parametrize("stage", ["pretrain", "finetune"])
+def test_resume_reaches_the_uninterrupted_weights(world, stage, monkeypatch):
+    root = world["root"]
+    method = "pi0" if stage == "pretrain" else "pamae_pi0"
+
+    def go(out, *extra):
+        if stage == "pretrain":
+            run(world["config"], "pretrain", method, out, world["demos"], None, None, *extra)
+        else:
+            finetune(world, method, out, *extra)
+
+    go(root / f"{stage}_full")
+    real_save = train.save_checkpoint
+
+    def save_then_die(path, payload):
+        real_save(path, payload)
+        raise KeyboardInterrupt("killed after the first checkpoint")
+
+    monkeypatch.setattr(train, "save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        go(root / f"{stage}_killed")
+    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    assert load_checkpoint(root / f"{stage}_killed" / "last.pt")["step"] == 3
+    assert not (root / f"{stage}_killed" / "model.pt").exists()
+    go(root / f"{stage}_killed", "--resume")
+    assert_same_weights(
+        weights(root / f"{stage}_full" / "model.pt"), weights(root / f"{stage}_killed" / "model.pt")
+    )
+    full = (root / f"{stage}_full" / "losses.csv").read_text()
+    assert (root / f"{stage}_killed" / "losses.csv").read_text() == full
+    if stage == "pretrain":  # and the same command twice gives the same numbers
+        assert_same_weights(weights(root / "pre0" / "model.pt"), weights(root / f"{stage}_full" / "model.pt"))
+
+
+def test_cached_and_live_context_agree(world):
+    root = world["root"]
+    init = load_checkpoint(root / "pre0" / "model.pt")
+    model, normalizer, tokenizer = model_from_checkpoint(init)
+    model.freeze_backbone()
+    data = DemoData(world["demos"], world["labels"], load_images=True)
+    ds = PairDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
+    live = LiveContext(model, ds, normalizer)
+    cache = compute_contexts(live, 0, data.num_frames, batch_size=7)
+    index = torch.tensor([5, 0, 17, 3])
+    for a, b in zip(cache(index), live(index), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    finetune(world, "pamae_pi0", root / "live", "--live-context")
+    assert_same_weights(
+        weights(root / "ft_pamae_pi0" / "model.pt"), weights(root / "live" / "model.pt"), atol=1e-5
+    )
+
+
+def test_existing_out_is_refused_unless_asked(world):
+    out = world["root"] / "pre0"
+    with pytest.raises(FileExistsError, match="--resume.*--overwrite"):
+        run(world["config"], "pretrain", "pi0", out, world["demos"])
+    run(world["config"], "pretrain", "pi0", out, world["demos"], None, None, "--resume")  # complete: no-op
+    copy = world["root"] / "again"
+    copy.mkdir()
+    (copy / "junk").write_text("x")
+    finetune(world, "pi0", copy, "--overwrite")
+    assert not (copy / "junk").exists() and (copy / "model.pt").exists()
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(world, monkeypatch):
+    calls = {"n": 0}
+    real = train.finetune_loss
+
+    def nan_at_step_four(*args, **kwargs):
+        loss, terms = real(*args, **kwargs)
+        calls["n"] += 1
+        return (loss * float("nan"), terms) if calls["n"] == 5 else (loss, terms)
+
+    monkeypatch.setattr(train, "finetune_loss", nan_at_step_four)
+    out = world["root"] / "nan"
+    with pytest.raises(FloatingPointError, match="non-finite loss at step 4.*last.pt.*step 3"):
+        finetune(world, "pamae_pi0", out)
+    assert load_checkpoint(out / "last.pt")["step"] == 3 and not (out / "model.pt").exists()
+
+
+def test_argument_errors_name_the_culprit(world):
+    root, demos, labels, config = world["root"], world["demos"], world["labels"], world["config"]
+    init = root / "pre0" / "model.pt"
+    with pytest.raises(KeyError, match="methods.nope"):
+        run(config, "finetune", "nope", root / "e1", demos, labels, init)
+    with pytest.raises(ValueError, match="pretraining takes a backbone"):
+        run(config, "pretrain", "pamae_pi0", root / "e2", demos)
+    with pytest.raises(ValueError, match="needs --init"):
+        run(config, "finetune", "pamae_pi0", root / "e3", demos, labels)
+    with pytest.raises(ValueError, match="--labels: got 1 files for 2"):
+        run(config, "finetune", "pamae_pi0", root / "e4", demos, labels[:1], init)
+    with pytest.raises(ValueError, match="backbone 'pi0', but methods.pamae_pi05.backbone is 'pi05'"):
+        run(config, "finetune", "pamae_pi05", root / "e5", demos, labels, init)
+    with pytest.raises(ValueError, match="expected a pretraining checkpoint"):
+        run(config, "finetune", "pi0", root / "e6", demos, labels, root / "ft_pi0" / "model.pt")
+    assert not any((root / f"e{i}").exists() for i in range(1, 7))
+
+
+@pytest.mark.parametrize("method", ["pretrain", "pamae_pi0"])
+def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
+    init = load_checkpoint(world["root"] / "pre0" / "model.pt")
+    model, normalizer, tokenizer = model_from_checkpoint(init)
+    data = DemoData(world["demos"], world["labels"], load_images=True)
+    if method == "pretrain":
+        ds = train.FrameDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
+        batch = ds.__getitems__(list(range(0, 40, 5)))
+
+        def loss_fn(g):
+            return pretrain_loss(model, batch, normalizer, g)[0]
+    else:
+        meth = MethodConfig.from_config(load_config(world["config"]), method)
+        model = VLA(meth, model.cfg, len(tokenizer))
+        load_pretrained(model, init["model"], 0.01, torch.Generator().manual_seed(0))
+        model.freeze_backbone()
+        ds = PairDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
+        contexts = compute_contexts(LiveContext(model, ds, normalizer), 0, data.num_frames)
+        batch = ds.__getitems__(list(range(0, 40, 5)))
+
+        def loss_fn(g):
+            return finetune_loss(model, batch, contexts, normalizer, loss_weights(meth, 50, 100), g)[0]
+
+    model.train()
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=3e-3)
+    losses = []
+    for _ in range(30):
+        loss = loss_fn(torch.Generator().manual_seed(0))
+        losses.append(loss.item())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert losses[-1] < 0.7 * losses[0]
+
+
+def test_new_heads_get_their_own_learning_rate(world):
+    init = load_checkpoint(world["root"] / "pre0" / "model.pt")
+    method = MethodConfig.from_config(load_config(world["config"]), "pamae_pi0")
+    model = VLA(method, train.ModelConfig.from_dict(init["model_config"]), len(init["vocab"]))
+    model.freeze_backbone()
+    pretrained, heads = train.parameter_groups(model, 1e-4, 1e-3)
+    named = {id(p): n for n, p in model.named_parameters()}
+    assert heads["lr"] == 1e-3 and pretrained["lr"] == 1e-4
+    assert {named[id(p)].split(".")[1] for p in heads["params"]} == {"router", "phase_head"}
+    assert all(named[id(p)].startswith("action.") for p in pretrained["params"])  # backbone frozen
+    total = len(pretrained["params"]) + len(heads["params"])
+    assert total == sum(p.requires_grad for p in model.parameters())
