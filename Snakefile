@@ -1,6 +1,8 @@
 # PAMAE replication workflow. Main targets:
+#   snakemake -c2 reports/table1.csv            the whole protocol at the default scale
 #   snakemake -c2 data                          demos, images and phase labels of every task
-#   snakemake -c2 data --config scale=smoke     the same at another scale (results/{scale}/...)
+#   snakemake -c2 results/cpu/methods/pamae_pi0_no_route/summary.csv    one method
+#   add --config scale=smoke|cpu|paper to pick a scale (outputs in results/{scale}/...)
 from pathlib import Path
 
 from snakemake.utils import min_version
@@ -13,6 +15,9 @@ configfile: "config.yaml"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
+include: "workflow/rules/train.smk"
+include: "workflow/rules/eval.smk"
+include: "workflow/rules/report.smk"
 
 
 rule data:
@@ -21,4 +26,11 @@ rule data:
         expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
         "reports/data_summary.csv",
         "reports/figures/tasks.png",
+
+
+rule all:
+    input:
+        rules.data.input,
+        rules.report.output,
+        "reports/params.csv",
     default_target: True

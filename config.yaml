@@ -39,6 +39,8 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 10
       log_every: 1
+    # seeds: fine-tuning seeds per method; trials: rollouts per (seed, task); execute: E of H
+    eval: {seeds: 1, trials: 1, execute: 8}
   cpu:
     data:
       demos_per_task: 60
@@ -61,6 +63,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 500
       log_every: 10
+    eval: {seeds: 2, trials: 10, execute: 8}
   paper:
     data:
       demos_per_task: 200
@@ -83,6 +86,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 5000
       log_every: 50
+    eval: {seeds: 5, trials: 20, execute: 8}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
 # horizon H: action chunk length; flow_steps N: Euler steps at sampling (dt = -1/N).

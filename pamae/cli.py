@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),
     "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
     "eval": ("pamae.eval", "seeded closed-loop rollouts of a trained policy on one task"),
+    "method-summary": ("pamae.summarize", "one method's success per task with Wilson intervals"),
     "report": ("pamae.report", "tables, routing analysis and the comparison with the paper"),
 }
 

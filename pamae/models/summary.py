@@ -9,6 +9,7 @@ the same backbone: PAMAE targets ~1.5x, as the paper's 300M -> 450M. The vocabul
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import torch
 
@@ -63,10 +64,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", default=DEFAULT_CONFIG)
     parser.add_argument("--scale", default=None)
     parser.add_argument("--vocab", type=int, default=64, help="instruction vocabulary size")
+    parser.add_argument("--csv", type=Path, default=None, help="also write the table as CSV")
     args = parser.parse_args(argv)
     config = load_config(args.config, args.scale)
+    rows = summary_rows(config, config["scale"], args.vocab)
     print(f"scale {config['scale']} (vocabulary {args.vocab} words)")
-    print(format_table(summary_rows(config, config["scale"], args.vocab)))
+    print(format_table(rows))
+    if args.csv is not None:
+        import pandas as pd
+
+        from pamae.data.store import atomic_file
+
+        with atomic_file(args.csv, overwrite=True) as tmp:
+            pd.DataFrame(rows).assign(scale=config["scale"]).to_csv(tmp, index=False, float_format="%.4f")
 
 
 if __name__ == "__main__":

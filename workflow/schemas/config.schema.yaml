@@ -16,11 +16,20 @@ $defs:
   scale:
     type: object
     additionalProperties: false
-    required: [data, model, train]
+    required: [data, model, train, eval]
     properties:
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       train: {$ref: "#/$defs/train"}
+      eval: {$ref: "#/$defs/eval"}
+  eval:
+    type: object
+    additionalProperties: false
+    required: [seeds, trials, execute]
+    properties:
+      seeds: {type: integer, minimum: 1}
+      trials: {type: integer, minimum: 1}
+      execute: {type: integer, minimum: 1}
   model:
     type: object
     additionalProperties: false

@@ -1,0 +1,29 @@
+"""`pamae method-summary`: one method's success per task over all its seeds, with intervals.
+
+The per-method target (`results/{scale}/methods/{method}/summary.csv`) lets a user rerun one
+ablation and read its numbers without rebuilding the paper's tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pamae.report import load_tables, success_cells, write_csv
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode parquet files")
+    parser.add_argument("--out", type=Path, required=True, help="CSV file to write")
+
+
+def run(args: argparse.Namespace) -> None:
+    episodes = load_tables(args.episodes)
+    if episodes.empty:
+        raise ValueError(f"no episodes in {', '.join(map(str, args.episodes))}")
+    cells = success_cells(episodes)
+    failures = episodes.groupby(["method", "task"], sort=False)["failure"].apply(lambda f: int((f != "").sum()))
+    cells["simulator_failures"] = failures.to_numpy()
+    cells["mean_steps"] = episodes.groupby(["method", "task"], sort=False)["steps"].mean().to_numpy()
+    write_csv(cells, args.out)
+    print(cells.to_string(index=False))

@@ -1,0 +1,41 @@
+# Seeded closed-loop rollouts: every method x seed x task on the same trial states.
+
+
+rule evaluate:
+    input:
+        train=f"{RESULTS}/methods/{{method}}/seed{{seed}}/train",
+        code=EVAL_CODE,
+    output:
+        episodes=f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}.parquet",
+        routing=f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}.routing.parquet",
+    params:
+        trials=SCALE_CFG["eval"]["trials"],
+        execute=SCALE_CFG["eval"]["execute"],
+        seed_start=config["eval_seed_start"],
+        labels=config["phase_labels"],
+    log:
+        f"{RESULTS}/logs/eval/{{method}}/seed{{seed}}/{{task}}.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
+        " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute}"
+        " --eval-seed-start {params.seed_start} --delta-g {params.labels[delta_g]}"
+        " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
+        " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
+
+
+rule method_summary:
+    input:
+        episodes=lambda w: expand(
+            f"{RESULTS}/methods/{w.method}/seed{{seed}}/eval/{{task}}.parquet", seed=SEEDS, task=TASKS
+        ),
+        code=code("summarize.py", "report.py", "metrics.py"),
+    output:
+        f"{RESULTS}/methods/{{method}}/summary.csv",
+    log:
+        f"{RESULTS}/logs/method_summary/{{method}}.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae method-summary --episodes {input.episodes} --out {output} > {log} 2>&1"

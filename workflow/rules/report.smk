@@ -1,0 +1,50 @@
+# The paper's tables and figures, regenerated from the evaluation outputs.
+
+
+def eval_outputs(suffix):
+    return expand(
+        f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{suffix}", method=METHODS, seed=SEEDS, task=TASKS
+    )
+
+
+rule report:
+    input:
+        episodes=eval_outputs(".parquet"),
+        routing=eval_outputs(".routing.parquet"),
+        summaries=expand(f"{RESULTS}/methods/{{method}}/summary.csv", method=METHODS),
+        paper=[str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv")],
+        code=code("report.py", "metrics.py"),
+    output:
+        table1="reports/table1.csv",
+        table2="reports/table2.csv",
+        routing="reports/routing.csv",
+        success="reports/success.csv",
+        averages="reports/averages.csv",
+        comparison="reports/comparison.md",
+    params:
+        scale=SCALE,
+        paper=str(REPO / "reports" / "paper"),
+    log:
+        f"{RESULTS}/logs/report.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae report --episodes {input.episodes} --routing {input.routing} --paper {params.paper}"
+        " --scale {params.scale} --out-dir reports > {log} 2>&1"
+
+
+rule params_table:
+    input:
+        code=code(*MODEL_CODE),
+    output:
+        "reports/params.csv",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        settings=as_json([SCALE_CFG["model"], config["model_common"], config["methods"]]),
+    log:
+        f"{RESULTS}/logs/params.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "python -m pamae.models.summary --config {params.config} --scale {params.scale} --csv {output} > {log} 2>&1"

@@ -1,0 +1,49 @@
+# Policies: pretrain each backbone once per scale (multi-task, all demos; it also writes the
+# frozen backbone's per-frame context cache), then fine-tune every method x seed from it.
+
+
+rule pretrain:
+    input:
+        demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
+        labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
+        code=TRAIN_CODE,
+    output:
+        directory(f"{RESULTS}/pretrain/{{backbone}}"),
+    wildcard_constraints:
+        backbone="pi0|pi05",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
+    log:
+        f"{RESULTS}/logs/pretrain/{{backbone}}.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae train --stage pretrain --method {wildcards.backbone} --seed 0 --config {params.config}"
+        " --scale {params.scale} --demos {input.demos} --labels {input.labels} --out {output} --overwrite"
+        " > {log} 2>&1"
+
+
+rule finetune:
+    input:
+        pretrained=lambda w: f"{RESULTS}/pretrain/{backbone_of(w.method)}",
+        demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
+        labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
+        code=TRAIN_CODE,
+    output:
+        directory(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train"),
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        settings=lambda w: as_json(
+            [config["methods"][w.method], SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]
+        ),
+    log:
+        f"{RESULTS}/logs/finetune/{{method}}/seed{{seed}}.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae train --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
+        " --config {params.config} --scale {params.scale} --init {input.pretrained}/model.pt"
+        " --demos {input.demos} --labels {input.labels} --out {output} --overwrite > {log} 2>&1"
