@@ -1,4 +1,4 @@
-# Shared helpers: config validation, the selected scale, and code dependencies of each rule.
+# Shared helpers: config validation, the selected scale, and the package sources each job runs.
 import json
 import sys
 
@@ -22,12 +22,8 @@ REPO = Path(workflow.basedir)
 CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")
 
 
-wildcard_constraints:
-    task="|".join(TASKS),
-
-
 def code(*paths):
-    """Package sources a rule runs, as inputs, so editing them reruns the rule."""
+    """Package sources a job runs, declared as inputs, so that editing them reruns it."""
     return [str(REPO / "pamae" / p) for p in paths]
 
 
@@ -51,14 +47,21 @@ def backbone_of(method):
 
 
 def as_json(value):
-    """A stable string of a config block, used as a rule param so that changing it reruns the rule."""
+    """A stable string of config blocks; as a param, changing them reruns the jobs that use them."""
     return json.dumps(value, sort_keys=True)
 
 
 # The merged configuration (config.yaml + --config overrides) that `pamae train` reads. It is not
-# a rule input: each rule's params name the blocks it uses, so only the affected jobs rerun.
+# an input: each job names the blocks it uses in its params, so only the affected jobs rerun.
 RESOLVED_CONFIG = Path(RESULTS) / "config.yaml"
 _resolved = yaml.safe_dump(dict(config), sort_keys=True)
 if not RESOLVED_CONFIG.exists() or RESOLVED_CONFIG.read_text() != _resolved:
     RESOLVED_CONFIG.parent.mkdir(parents=True, exist_ok=True)
     RESOLVED_CONFIG.write_text(_resolved)
+
+
+def eval_outputs(suffix):
+    """Every evaluation output of the protocol (methods x seeds x tasks) with the given suffix."""
+    return expand(
+        f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{suffix}", method=METHODS, seed=SEEDS, task=TASKS
+    )

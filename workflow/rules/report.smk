@@ -1,12 +1,6 @@
 # The paper's tables and figures, regenerated from the evaluation outputs.
 
 
-def eval_outputs(suffix):
-    return expand(
-        f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{suffix}", method=METHODS, seed=SEEDS, task=TASKS
-    )
-
-
 rule report:
     input:
         episodes=eval_outputs(".parquet"),
@@ -23,7 +17,7 @@ rule report:
         comparison="reports/comparison.md",
     params:
         scale=SCALE,
-        paper=str(REPO / "reports" / "paper"),
+        paper=lambda w, input: Path(input.paper[0]).parent,
     log:
         f"{RESULTS}/logs/report.log",
     conda:
