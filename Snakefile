@@ -10,7 +10,7 @@ from snakemake.utils import min_version
 min_version("9.0")
 
 
-configfile: "config.yaml"
+configfile: Path(workflow.basedir) / "config.yaml"
 
 
 include: "workflow/rules/common.smk"
@@ -39,5 +39,6 @@ rule all:
     input:
         rules.data.input,
         rules.report.output,
+        rules.figures.output,
         "reports/params.csv",
     default_target: True

@@ -4,6 +4,10 @@
 
 scale: cpu
 
+# Base seed: pretraining uses it, fine-tuning seed i (i < scales.<S>.eval.seeds) uses seed + i,
+# and evaluation trial t of training seed s starts from env seed eval_seed_start + s * trials + t.
+seed: 0
+
 tasks: [table_cleaning, drawer_cycle, lid_open, shelf_insert, cup_upright]
 
 # Demo seeds start at data.demo_seed_start; evaluation seeds start at eval_seed_start (disjoint).
@@ -39,8 +43,9 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 10
       log_every: 1
-    # seeds: fine-tuning seeds per method; trials: rollouts per (seed, task); execute: E of H
-    eval: {seeds: 1, trials: 1, execute: 8}
+    # seeds: fine-tuning seeds per method; trials: rollouts per (seed, task); execute: E of H;
+    # max_steps: episode time limit (null: the task's own horizon)
+    eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48}
   cpu:
     data:
       demos_per_task: 60
@@ -63,7 +68,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 500
       log_every: 10
-    eval: {seeds: 2, trials: 10, execute: 8}
+    eval: {seeds: 2, trials: 10, execute: 8, max_steps: null}
   paper:
     data:
       demos_per_task: 200
@@ -86,7 +91,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 5000
       log_every: 50
-    eval: {seeds: 5, trials: 20, execute: 8}
+    eval: {seeds: 5, trials: 20, execute: 8, max_steps: null}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
 # horizon H: action chunk length; flow_steps N: Euler steps at sampling (dt = -1/N).

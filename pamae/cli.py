@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
     "eval": ("pamae.eval", "seeded closed-loop rollouts of a trained policy on one task"),
     "method-summary": ("pamae.summarize", "one method's success per task with Wilson intervals"),
+    "figures": ("pamae.figures", "success, expert-usage and training-curve figures"),
     "report": ("pamae.report", "tables, routing analysis and the comparison with the paper"),
 }
 

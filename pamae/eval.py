@@ -178,6 +178,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delta-g", type=float, required=True, help="phase labeler threshold")
     parser.add_argument("--delta-v", type=float, required=True, help="phase labeler threshold")
     parser.add_argument("--delta-c", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
 
@@ -190,7 +193,14 @@ def run(args: argparse.Namespace) -> None:
     policy = load_policy(args.policy)
     thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
     episodes, chunks = evaluate(
-        policy, args.task, args.seed, args.trials, args.eval_seed_start, args.execute, thresholds
+        policy,
+        args.task,
+        args.seed,
+        args.trials,
+        args.eval_seed_start,
+        args.execute,
+        thresholds,
+        max_steps=args.max_steps,
     )
     episodes.insert(0, "method", args.method)
     if len(chunks):

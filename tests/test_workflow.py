@@ -1,4 +1,8 @@
-"""The smoke-scale Snakemake DAG end to end, in a temporary working directory."""
+"""The smoke-scale Snakemake DAG end to end, in a temporary working directory.
+
+Every rule runs: collect -> render -> label -> pretrain -> fine-tune -> evaluate -> report,
+figures and notebooks. Then the DAG is asked what a change would rerun.
+"""
 
 import os
 import re
@@ -6,16 +10,29 @@ import subprocess
 import sys
 from pathlib import Path
 
+import nbformat
 import pandas as pd
 import pytest
+from nbclient import NotebookClient
 
 from pamae.data.store import read_store
 from pamae.tasks import TASK_IDS
 
 REPO = Path(__file__).resolve().parent.parent
+REPORT_FILES = (
+    "table1.csv",
+    "table2.csv",
+    "routing.csv",
+    "success.csv",
+    "averages.csv",
+    "comparison.md",
+    "params.csv",
+    "data_summary.csv",
+)
+FIGURES = ("tasks.png", "success.png", "expert_usage.png", "training_curves.png")
 
 
-def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
+def snakemake(workdir: Path, *args: str, config: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
     command = [
         sys.executable,
@@ -27,11 +44,12 @@ def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
         str(workdir),
         "--cores",
         "2",
+        *args,
         "--config",
         "scale=smoke",
-        *args,
+        *config,
     ]
-    return subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=1500)
+    return subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=1800)
 
 
 def planned_jobs(dry_run_output: str) -> dict[str, int]:
@@ -39,10 +57,16 @@ def planned_jobs(dry_run_output: str) -> dict[str, int]:
     return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", dry_run_output, re.M) if m[1] != "total"}
 
 
+def numbers(workdir: Path) -> dict[str, pd.DataFrame]:
+    return {
+        name: pd.read_csv(workdir / "reports" / name) for name in ("table1.csv", "success.csv", "routing.csv")
+    }
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("smoke")
-    result = snakemake(workdir, "data")
+    result = snakemake(workdir, "all")
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return workdir
 
@@ -60,20 +84,51 @@ def test_smoke_data_covers_every_task(smoke_run):
         assert (smoke_run / "results" / "smoke" / "logs" / "collect" / f"{task}.log").is_file()
 
 
+def test_smoke_reports_have_the_papers_shape(smoke_run):
+    reports = smoke_run / "reports"
+    for name in REPORT_FILES:
+        assert (reports / name).is_file(), name
+    for name in FIGURES:
+        assert (reports / "figures" / name).stat().st_size > 1000, name
+    table1 = pd.read_csv(reports / "table1.csv")
+    assert table1.columns.tolist() == ["Method", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
+    assert len(table1) == 6 and table1.iloc[:, 1:].notna().all().all()
+    assert table1.iloc[:, 1:].apply(lambda c: c.between(0, 100)).all().all()
+    table2 = pd.read_csv(reports / "table2.csv")
+    assert table2.columns.tolist() == ["Task", "Base", "-S1", "-R", "-P", "Full"] and len(table2) == 6
+    routing = pd.read_csv(reports / "routing.csv")
+    assert set(routing["method"]) == {
+        "pamae_pi0",
+        "pamae_pi05",
+        "pamae_pi0_no_s1",
+        "pamae_pi0_no_route",
+        "pamae_pi0_no_phase",
+    }
+    assert routing["PCP"].between(100 / 6, 100).all()
+    assert (smoke_run / "results" / "smoke" / "methods" / "pamae_pi0" / "summary.csv").is_file()
+
+
+@pytest.mark.parametrize("name", ["results.ipynb", "routing.ipynb"])
+def test_notebooks_execute_on_smoke_outputs(smoke_run, name, monkeypatch):
+    monkeypatch.setenv("PAMAE_ROOT", str(smoke_run))
+    monkeypatch.setenv("PAMAE_SCALE", "smoke")
+    notebook = nbformat.read(REPO / "notebooks" / name, as_version=4)
+    NotebookClient(
+        notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(smoke_run)}}
+    ).execute()
+    errors = [o for c in notebook.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
+
+
 def test_nothing_reruns_when_nothing_changed(smoke_run):
-    result = snakemake(smoke_run, "data", "--dry-run")
+    result = snakemake(smoke_run, "all", "--dry-run")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "Nothing to be done" in result.stdout + result.stderr
 
 
 def test_threshold_change_reruns_labels_but_not_collection(smoke_run):
     result = snakemake(
-        smoke_run,
-        "data",
-        "--dry-run",
-        "--config",
-        "scale=smoke",
-        "phase_labels={delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}",
+        smoke_run, "all", "--dry-run", config=("phase_labels={delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}",)
     )
     assert result.returncode == 0, result.stderr[-2000:]
     jobs = planned_jobs(result.stdout)
@@ -81,7 +136,28 @@ def test_threshold_change_reruns_labels_but_not_collection(smoke_run):
     assert "collect" not in jobs and "render" not in jobs
 
 
+def test_one_method_change_reruns_only_that_method(smoke_run):
+    result = snakemake(
+        smoke_run, "all", "--dry-run", config=("methods={pamae_pi0_no_route: {lambda_smooth: 0.2}}",)
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    jobs = planned_jobs(result.stdout)
+    assert jobs.get("finetune") == 1 and jobs.get("evaluate") == len(TASK_IDS)
+    assert "pretrain" not in jobs and "collect" not in jobs
+
+
 def test_bad_config_stops_with_the_key_named(tmp_path):
-    result = snakemake(tmp_path, "data", "--dry-run", "--config", "scale=smoke", "demo_count=3")
+    result = snakemake(tmp_path, "data", "--dry-run", config=("demo_count=3",))
     assert result.returncode != 0
     assert "'demo_count' was unexpected" in result.stdout + result.stderr
+
+
+def test_new_seed_changes_the_numbers(smoke_run):
+    before = numbers(smoke_run)
+    result = snakemake(smoke_run, "all", config=("seed=1",))
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    after = numbers(smoke_run)
+    assert after["table1.csv"].shape == before["table1.csv"].shape
+    changed = [name for name in before if not before[name].equals(after[name])]
+    assert changed, "no report number changed with the seed"
+    assert planned_jobs(snakemake(smoke_run, "all", "--dry-run", config=("seed=1",)).stdout) == {}

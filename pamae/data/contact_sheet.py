@@ -56,21 +56,23 @@ def task_row(demos: Path, labels_file: Path, size: int, episode_index: int = 0) 
     return title, cells
 
 
-def draw_sheet(rows: list[tuple[str, list]], out: Path) -> None:
+def draw_sheet(rows: list[tuple[str, list]], out: Path, gap: int = 6) -> None:
+    """One strip per task: cells side by side (agentview over wrist), captions above each cell."""
     columns = max(len(cells) for _, cells in rows)
-    fig, axes = plt.subplots(len(rows), columns, figsize=(1.6 * columns, 3.4 * len(rows)), squeeze=False)
-    for r, (title, cells) in enumerate(rows):
-        for c in range(columns):
-            ax = axes[r][c]
-            ax.axis("off")
-            if c < len(cells):
-                ax.imshow(cells[c][1])
-                # the row title rides on the first cell's first line; others leave that line empty
-                heading = title if c == 0 else ""
-                ax.set_title(f"{heading}\n{cells[c][0]}", fontsize=7, loc="left")
+    cell_h, cell_w = rows[0][1][0][1].shape[:2]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(1.25 * columns, 2.9 * len(rows)), squeeze=False)
+    for ax, (title, cells) in zip(axes[:, 0], rows, strict=True):
+        strip = np.full((cell_h, columns * (cell_w + gap), 3), 255, dtype=np.uint8)
+        for c, (caption, image) in enumerate(cells):
+            x = c * (cell_w + gap)
+            strip[:, x : x + cell_w] = image
+            ax.text(x + cell_w / 2, -4, caption, ha="center", va="bottom", fontsize=6)
+        ax.imshow(strip)
+        ax.set_title(title, fontsize=8, loc="left", pad=14)
+        ax.axis("off")
     fig.tight_layout()
     with atomic_file(out, overwrite=True) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
 
 

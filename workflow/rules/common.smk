@@ -39,7 +39,7 @@ MODEL_CODE = [f"models/{p.name}" for p in sorted((REPO / "pamae" / "models").glo
 TRAIN_CODE = code("train.py", "config.py", "data/dataset.py", "data/tokenizer.py", *MODEL_CODE)
 EVAL_CODE = code("eval.py", "data/labels.py", *MODEL_CODE, *TASK_CODE)
 METHODS = list(config["methods"])
-SEEDS = list(range(SCALE_CFG["eval"]["seeds"]))
+SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
 
 def backbone_of(method):

@@ -11,6 +11,9 @@ rule evaluate:
     params:
         trials=SCALE_CFG["eval"]["trials"],
         execute=SCALE_CFG["eval"]["execute"],
+        max_steps=(
+            f"--max-steps {SCALE_CFG['eval']['max_steps']}" if SCALE_CFG["eval"].get("max_steps") else ""
+        ),
         seed_start=config["eval_seed_start"],
         labels=config["phase_labels"],
     log:
@@ -19,7 +22,7 @@ rule evaluate:
         CONDA_ENV
     shell:
         "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
-        " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute}"
+        " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
         " --eval-seed-start {params.seed_start} --delta-g {params.labels[delta_g]}"
         " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
         " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"

@@ -42,3 +42,25 @@ rule params_table:
         CONDA_ENV
     shell:
         "python -m pamae.models.summary --config {params.config} --scale {params.scale} --csv {output} > {log} 2>&1"
+
+
+rule figures:
+    input:
+        success="reports/success.csv",
+        routing=eval_outputs(".routing.parquet"),
+        losses=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=METHODS, seed=SEEDS),
+        code=code("figures.py", "report.py", "metrics.py"),
+    output:
+        success="reports/figures/success.png",
+        usage="reports/figures/expert_usage.png",
+        curves="reports/figures/training_curves.png",
+    params:
+        losses=lambda w, input: [f"{run}/losses.csv" for run in input.losses],
+        out_dir=lambda w, output: Path(output.success).parent,
+    log:
+        f"{RESULTS}/logs/figures.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae figures --success {input.success} --routing {input.routing} --losses {params.losses}"
+        " --out-dir {params.out_dir} > {log} 2>&1"

@@ -15,12 +15,13 @@ rule pretrain:
         config=RESOLVED_CONFIG,
         scale=SCALE,
         settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
+        seed=config["seed"],
     log:
         f"{RESULTS}/logs/pretrain/{{backbone}}.log",
     conda:
         CONDA_ENV
     shell:
-        "pamae train --stage pretrain --method {wildcards.backbone} --seed 0 --config {params.config}"
+        "pamae train --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
         " --scale {params.scale} --demos {input.demos} --labels {input.labels} --out {output} --overwrite"
         " > {log} 2>&1"
 

@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: PAMAE workflow configuration
 type: object
 additionalProperties: false
-required: [scale, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
+required: [scale, seed, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
 $defs:
   data:
     type: object
@@ -30,6 +30,7 @@ $defs:
       seeds: {type: integer, minimum: 1}
       trials: {type: integer, minimum: 1}
       execute: {type: integer, minimum: 1}
+      max_steps: {type: [integer, "null"], minimum: 1}
   model:
     type: object
     additionalProperties: false
@@ -109,6 +110,7 @@ $defs:
         then: {required: [lambda_progress, lambda_forward, guidance_scale]}
 properties:
   scale: {type: string}
+  seed: {type: integer, minimum: 0}
   tasks:
     type: array
     minItems: 1
