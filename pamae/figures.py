@@ -91,6 +91,7 @@ def usage_figure(chunks: pd.DataFrame, path: Path) -> None:
             ax.set_ylabel(f"{method}\ndominant expert")
             ax.tick_params(axis="x", labelsize=6)
     fig.suptitle("Share of chunks whose dominant expert is e_i (columns sum to 1)")
+    fig.tight_layout()
     save(fig, path)
 
 

@@ -100,6 +100,8 @@ class ScriptedExpert:
         return self.stages[self.stage]
 
     def advance(self) -> None:
+        """Move to the next stage. `steps_in_stage` then counts from the step that advanced, so a
+        stage entered mid-step first sees 1 (only the first stage after reset starts at 0)."""
         self.stage = min(self.stage + 1, len(self.stages) - 1)
         self.steps_in_stage = 0
 
