@@ -23,12 +23,14 @@ import xml.etree.ElementTree as ET
 from typing import Any, ClassVar
 
 import numpy as np
+
+from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
+
+# isort: split
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.transform_utils import mat2quat
-
-from pamae.sim import panda_osc_config
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
