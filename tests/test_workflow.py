@@ -32,6 +32,13 @@ REPORT_FILES = (
 FIGURES = ("tasks.png", "success.png", "expert_usage.png", "training_curves.png")
 
 
+def override(workdir: Path, name: str, text: str) -> str:
+    """A config file merged over config.yaml, as a user editing one block would make."""
+    path = workdir.parent / f"override-{name}.yaml"
+    path.write_text(text)
+    return str(path)
+
+
 def snakemake(workdir: Path, *args: str, config: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
     command = [
@@ -77,7 +84,8 @@ def test_smoke_data_covers_every_task(smoke_run):
     assert (summary["scale"] == "smoke").all()
     assert (summary["episodes"] == 2).all()
     assert (summary["episodes_with_all_phases"] == 1.0).all()
-    assert summary[["phase0_share", "phase1_share", "phase2_share"]].sum(axis=1).round(6).eq(1.0).all()
+    shares = summary[["phase0_share", "phase1_share", "phase2_share"]].sum(axis=1)
+    assert ((shares - 1.0).abs() < 1e-3).all()  # the CSV keeps 4 decimals
     for task in TASK_IDS:
         rendered = read_store(smoke_run / "results" / "smoke" / "rendered" / task)
         assert rendered.has_images and rendered.info["image_size"] == 32
@@ -127,19 +135,17 @@ def test_nothing_reruns_when_nothing_changed(smoke_run):
 
 
 def test_threshold_change_reruns_labels_but_not_collection(smoke_run):
-    result = snakemake(
-        smoke_run, "all", "--dry-run", config=("phase_labels={delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}",)
-    )
+    changed = override(smoke_run, "labels", "phase_labels: {delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}\n")
+    result = snakemake(smoke_run, "all", "--dry-run", "--configfile", changed)
     assert result.returncode == 0, result.stderr[-2000:]
     jobs = planned_jobs(result.stdout)
-    assert jobs.get("label") == len(TASK_IDS)
-    assert "collect" not in jobs and "render" not in jobs
+    assert jobs.get("label") == len(TASK_IDS) and jobs.get("finetune") == 9
+    assert "collect" not in jobs and "render" not in jobs and "pretrain" not in jobs
 
 
 def test_one_method_change_reruns_only_that_method(smoke_run):
-    result = snakemake(
-        smoke_run, "all", "--dry-run", config=("methods={pamae_pi0_no_route: {lambda_smooth: 0.2}}",)
-    )
+    changed = override(smoke_run, "method", "methods: {pamae_pi0_no_route: {lambda_smooth: 0.2}}\n")
+    result = snakemake(smoke_run, "all", "--dry-run", "--configfile", changed)
     assert result.returncode == 0, result.stderr[-2000:]
     jobs = planned_jobs(result.stdout)
     assert jobs.get("finetune") == 1 and jobs.get("evaluate") == len(TASK_IDS)

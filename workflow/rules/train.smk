@@ -1,11 +1,11 @@
-# Policies: pretrain each backbone once per scale (multi-task, all demos; it also writes the
-# frozen backbone's per-frame context cache), then fine-tune every method x seed from it.
+# Policies: pretrain each backbone once per scale (multi-task, all demos, L_fm only, so phase
+# labels are not an input; it also writes the frozen backbone's per-frame context cache), then
+# fine-tune every method x seed from it.
 
 
 rule pretrain:
     input:
         demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
-        labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
         code=TRAIN_CODE,
     output:
         directory(f"{RESULTS}/pretrain/{{backbone}}"),
@@ -22,7 +22,7 @@ rule pretrain:
         CONDA_ENV
     shell:
         "pamae train --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
-        " --scale {params.scale} --demos {input.demos} --labels {input.labels} --out {output} --overwrite"
+        " --scale {params.scale} --demos {input.demos} --out {output} --overwrite"
         " > {log} 2>&1"
 
 
