@@ -21,7 +21,7 @@ $(VENV)/.installed: pyproject.toml requirements.lock scripts/install_system_deps
 	touch $@
 
 reproduce: setup
-	$(BIN)/snakemake --cores $(CORES) data
+	$(BIN)/snakemake --cores $(CORES) all
 
 lint: setup
 	$(BIN)/ruff check .

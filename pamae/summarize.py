@@ -22,7 +22,9 @@ def run(args: argparse.Namespace) -> None:
     if episodes.empty:
         raise ValueError(f"no episodes in {', '.join(map(str, args.episodes))}")
     cells = success_cells(episodes)
-    failures = episodes.groupby(["method", "task"], sort=False)["failure"].apply(lambda f: int((f != "").sum()))
+    failures = episodes.groupby(["method", "task"], sort=False)["failure"].apply(
+        lambda f: int((f != "").sum())
+    )
     cells["simulator_failures"] = failures.to_numpy()
     cells["mean_steps"] = episodes.groupby(["method", "task"], sort=False)["steps"].mean().to_numpy()
     write_csv(cells, args.out)
