@@ -213,6 +213,9 @@ class CupUprightExpert(ScriptedExpert):
     """Grasp across the lying cup, lift, swing it upright, lower it onto the target, let go."""
 
     stages = ("approach", "descend", "grasp", "lift", "rotate", "transport", "lower", "release", "retreat")
+    # coarse phase of each stage (0 pre-contact, 1 contact, 2 post-contact; a release that is
+    # followed by another grasp starts a new segment), for the labeler-agreement report
+    stage_phases = (0, 0, 1, 2, 2, 2, 2, 2, 2)
 
     def reset(self) -> None:
         super().reset()

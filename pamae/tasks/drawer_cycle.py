@@ -197,6 +197,9 @@ class DrawerCycleExpert(ScriptedExpert):
         "push_closed",
         "retreat",
     )
+    # coarse phase of each stage (0 pre-contact, 1 contact, 2 post-contact; a release that is
+    # followed by another grasp starts a new segment), for the labeler-agreement report
+    stage_phases = (0, 0, 1, 2, 0, 0, 0, 0, 1, 2, 2, 2, 0, 0, 0, 0, 1, 2, 2)
 
     env: DrawerCycle
 

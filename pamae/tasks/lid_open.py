@@ -226,6 +226,9 @@ class LidOpenExpert(ScriptedExpert):
         "release_lid",
         "retreat_final",
     )
+    # coarse phase of each stage (0 pre-contact, 1 contact, 2 post-contact; a release that is
+    # followed by another grasp starts a new segment), for the labeler-agreement report
+    stage_phases = (0, 0, 1, 2, 0, 0, 0, 0, 1, 2, 2, 2, 0, 0, 0, 0, 1, 2, 2, 2)
 
     def reset(self) -> None:
         super().reset()

@@ -207,6 +207,9 @@ class ShelfInsertExpert(ScriptedExpert):
     """approach -> descend -> grasp -> lift -> align -> insert -> release -> retreat."""
 
     stages = ("approach", "descend", "grasp", "lift", "align", "insert", "release", "retreat")
+    # coarse phase of each stage (0 pre-contact, 1 contact, 2 post-contact; a release that is
+    # followed by another grasp starts a new segment), for the labeler-agreement report
+    stage_phases = (0, 0, 1, 2, 2, 2, 2, 2)
 
     def _grasp_rot(self) -> np.ndarray:
         """Top-down grasp with the fingers across the block's thickness (its local y).
