@@ -15,7 +15,23 @@ from PIL import Image
 
 from pamae.config import DEFAULT_CONFIG
 from pamae.data.store import write_store
+from pamae.models.config import ModelConfig
 
+# the tiny model shared by the model tests: every size at its smallest useful value
+TINY_MODEL = ModelConfig(
+    width=16,
+    heads=2,
+    mlp_ratio=2,
+    backbone_layers=1,
+    expert_layers=1,
+    expert_width=16,
+    image_channels=(4, 8),
+    image_grid=2,
+    horizon=4,
+    max_tokens=5,
+    state_bins=256,
+    flow_steps=3,
+)
 INSTRUCTIONS = ("put the red cube in the purple bin", "open the drawer, then close it")
 
 

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 import torch
+from _policy_data import TINY_MODEL
 
 from pamae.config import load_config
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.backbone import Backbone
-from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.config import MethodConfig
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.layers import AdaRMSNorm, RMSNorm
 from pamae.models.normalize import Normalizer, discretize, undiscretize
@@ -17,20 +18,7 @@ from pamae.models.summary import summary_rows
 from pamae.models.vla import VLA
 
 torch.set_num_threads(1)
-CFG = ModelConfig(
-    width=16,
-    heads=2,
-    mlp_ratio=2,
-    backbone_layers=1,
-    expert_layers=1,
-    expert_width=16,
-    image_channels=(4, 8),
-    image_grid=2,
-    horizon=4,
-    max_tokens=5,
-    state_bins=256,
-    flow_steps=3,
-)
+CFG = TINY_MODEL
 
 
 def test_ada_rms_norm_at_init_is_rms_norm():

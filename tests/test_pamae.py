@@ -2,26 +2,13 @@
 
 import pytest
 import torch
+from _policy_data import TINY_MODEL
 
-from pamae.models.config import ModelConfig
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.pamae import PamaeExpert, combine_experts, top_k_routing
 
 torch.set_num_threads(1)
-CFG = ModelConfig(
-    width=16,
-    heads=2,
-    mlp_ratio=2,
-    backbone_layers=1,
-    expert_layers=1,
-    expert_width=16,
-    image_channels=(4, 8),
-    image_grid=2,
-    horizon=4,
-    max_tokens=5,
-    state_bins=256,
-    flow_steps=3,
-)
+CFG = TINY_MODEL
 
 
 def conditioning(b, seed=0):
