@@ -13,7 +13,7 @@ from pamae.tasks.cup_upright import (
     CupUprightExpert,
     axis_angle_matrix,
 )
-from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.rollout import restore_scene, run_expert_episode
 
 ZERO_ACTION = np.r_[np.zeros(6), -1.0]
 
@@ -124,10 +124,7 @@ def test_replay_from_recorded_model_and_state(env: CupUpright) -> None:
     target = env.target_pos()
     fresh = robosuite.make("CupUpright", robots="Panda")
     try:
-        fresh.set_ep_meta(record.ep_meta)
-        fresh.reset_from_xml_string(record.model_file)
-        fresh.sim.set_state_from_flattened(record.sim_states[0])
-        fresh.sim.forward()
+        restore_scene(fresh, record.ep_meta, record.model_file, record.sim_states[0])
         np.testing.assert_allclose(fresh.target_pos(), target, atol=1e-6)  # placement kept (xml precision)
         for action in record.actions:
             fresh.step(action)

@@ -12,7 +12,7 @@ from pamae.tasks.drawer_cycle import (
     DrawerCycle,
     DrawerCycleExpert,
 )
-from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.rollout import restore_scene, run_expert_episode
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +118,7 @@ def test_replay_from_model_file_is_exact(env: DrawerCycle) -> None:
     cabinet_pos = env.body_pos(env.cabinet.root_body)
     env2 = robosuite.make("DrawerCycle", robots="Panda")
     try:
-        env2.set_ep_meta(record.ep_meta)
-        env2.reset_from_xml_string(record.model_file)
-        env2.sim.set_state_from_flattened(record.sim_states[0])
-        env2.sim.forward()
+        restore_scene(env2, record.ep_meta, record.model_file, record.sim_states[0])
         assert np.allclose(env2.body_pos(env2.cabinet.root_body), cabinet_pos, atol=1e-9)
         for t, action in enumerate(record.actions):
             if t > 0:

@@ -10,7 +10,7 @@ from pamae.sim import robosuite
 from pamae.tasks import get_task
 from pamae.tasks.expert import GRIPPER_CLOSE, GRIPPER_OPEN, servo_action, yaw_down
 from pamae.tasks.lid_open import CUBE_HALF, LID_CLOSED_MAX_ANGLE, TABLE_TOP_Z, LidOpen, LidOpenExpert
-from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.rollout import restore_scene, run_expert_episode
 
 IDLE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, GRIPPER_OPEN])
 
@@ -127,10 +127,7 @@ def test_replay_from_record_is_exact(env: LidOpen) -> None:
     final_state = np.array(env.sim.get_state().flatten())
     replay = robosuite.make("LidOpen", robots="Panda")
     try:
-        replay.set_ep_meta(record.ep_meta)
-        replay.reset_from_xml_string(record.model_file)
-        replay.sim.set_state_from_flattened(record.sim_states[0])
-        replay.sim.forward()
+        restore_scene(replay, record.ep_meta, record.model_file, record.sim_states[0])
         np.testing.assert_allclose(replay.pad_pos(), env.pad_pos(), atol=1e-6)  # MJCF keeps ~7 digits
         for t, action in enumerate(record.actions):
             if t in (30, 59):

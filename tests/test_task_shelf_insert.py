@@ -7,7 +7,7 @@ import pytest
 
 import pamae.tasks  # noqa: F401  (registers the envs with robosuite)
 from pamae.sim import robosuite
-from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.rollout import restore_scene, run_expert_episode
 from pamae.tasks.shelf_insert import (
     BLOCK_HALF,
     SLOT_HALF,
@@ -118,10 +118,7 @@ def test_replay_from_record_is_exact(env: ShelfInsert) -> None:
 
     replay = robosuite.make("ShelfInsert", robots="Panda")
     try:
-        replay.set_ep_meta(record.ep_meta)
-        replay.reset_from_xml_string(record.model_file)
-        replay.sim.set_state_from_flattened(record.sim_states[0])
-        replay.sim.forward()
+        restore_scene(replay, record.ep_meta, record.model_file, record.sim_states[0])
         # the saved MJCF keeps ~6 significant digits of the placement
         np.testing.assert_allclose(replay.body_pos(replay.shelf.root_body), shelf_pos, atol=1e-6)
         for action in record.actions:

@@ -11,7 +11,7 @@ import pamae.tasks  # noqa: F401  (registers the envs with robosuite)
 from pamae.sim import robosuite
 from pamae.tasks import get_task
 from pamae.tasks.expert import GRIPPER_CLOSE, servo_action
-from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.rollout import restore_scene, run_expert_episode
 from pamae.tasks.table_cleaning import (
     BIN_FLOOR_TOP,
     BIN_RIM_Z,
@@ -158,10 +158,7 @@ def test_replay_from_record(env: TableCleaning) -> None:
     record = run_expert_episode(env, TableCleaningExpert(env), seed=11, max_steps=60)
     final = np.array(env.sim.get_state().flatten())
     fresh = robosuite.make("TableCleaning", robots="Panda")
-    fresh.set_ep_meta(record.ep_meta)
-    fresh.reset_from_xml_string(record.model_file)
-    fresh.sim.set_state_from_flattened(record.sim_states[0])
-    fresh.sim.forward()
+    restore_scene(fresh, record.ep_meta, record.model_file, record.sim_states[0])
     assert fresh.get_ep_meta()["instruction"] == record.instruction
     for index in (0, 1):  # the bins are placed through body_pos: the model file must carry it
         np.testing.assert_allclose(fresh.bin_center(index), env.bin_center(index), atol=1e-9)

@@ -22,6 +22,7 @@ import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
 from pamae.data.store import CAMERA_OF_KEY, IMAGE_KEYS, Store, read_store, write_store
 from pamae.sim import robosuite
 from pamae.tasks.base import PamaeTask
+from pamae.tasks.rollout import restore_scene
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -37,8 +38,7 @@ def decode_png(data: bytes) -> np.ndarray:
 
 def restore_episode(env: PamaeTask, episode: pd.Series) -> None:
     """Load an episode's scene exactly as collected (model file + episode meta)."""
-    env.set_ep_meta(json.loads(episode["ep_meta"]))
-    env.reset_from_xml_string(episode["model_file"])
+    restore_scene(env, json.loads(episode["ep_meta"]), episode["model_file"])
 
 
 def render_frames(env: PamaeTask, sim_states: list[np.ndarray]) -> dict[str, list[bytes]]:

@@ -34,6 +34,18 @@ class EpisodeRecord:
         return len(self.actions)
 
 
+def restore_scene(
+    env: PamaeTask, ep_meta: dict, model_file: str, sim_state: np.ndarray | None = None
+) -> None:
+    """Rebuild a recorded episode's scene exactly: its episode meta, its MJCF (which holds the
+    fixture placements the flattened state lacks) and, if given, a recorded sim state."""
+    env.set_ep_meta(ep_meta)
+    env.reset_from_xml_string(model_file)
+    if sim_state is not None:
+        env.sim.set_state_from_flattened(np.asarray(sim_state))
+        env.sim.forward()
+
+
 def mujoco_warning_count(env: PamaeTask) -> int:
     """Total MuJoCo warnings raised so far in this sim (contact overflow, bad qacc, ...)."""
     return int(sum(w.number for w in env.sim.data._data.warning))
