@@ -12,6 +12,8 @@ rule collect:
         max_attempts=int(SCALE_CFG["data"]["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
     conda:
         CONDA_ENV
+    benchmark:
+        f"{RESULTS}/benchmarks/collect/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/collect/{{task}}.log",
     shell:
@@ -29,6 +31,8 @@ rule render:
         size=SCALE_CFG["data"]["image_size"],
     conda:
         CONDA_ENV
+    benchmark:
+        f"{RESULTS}/benchmarks/render/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/render/{{task}}.log",
     shell:
@@ -47,6 +51,8 @@ rule label:
         delta_c=config["phase_labels"]["delta_c"],
     conda:
         CONDA_ENV
+    benchmark:
+        f"{RESULTS}/benchmarks/label/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/label/{{task}}.log",
     shell:

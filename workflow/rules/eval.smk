@@ -16,6 +16,8 @@ rule evaluate:
         ),
         seed_start=config["eval_seed_start"],
         labels=config["phase_labels"],
+    benchmark:
+        f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/eval/{{method}}/seed{{seed}}/{{task}}.log",
     conda:

@@ -16,6 +16,8 @@ rule pretrain:
         scale=SCALE,
         settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
         seed=config["seed"],
+    benchmark:
+        f"{RESULTS}/benchmarks/pretrain/{{backbone}}.tsv"
     log:
         f"{RESULTS}/logs/pretrain/{{backbone}}.log",
     conda:
@@ -40,6 +42,8 @@ rule finetune:
         settings=lambda w: as_json(
             [config["methods"][w.method], SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]
         ),
+    benchmark:
+        f"{RESULTS}/benchmarks/finetune/{{method}}/seed{{seed}}.tsv"
     log:
         f"{RESULTS}/logs/finetune/{{method}}/seed{{seed}}.log",
     conda:
