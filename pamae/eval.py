@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,10 +30,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from pamae.data.labels import phase_labels
-from pamae.data.store import atomic_file
-from pamae.tasks import get_task, make_env
-from pamae.tasks.base import PamaeTask
+# One rasterizer thread per job: Snakemake runs evaluation jobs side by side, and llvmpipe's
+# default (a thread per core) then only oversubscribes the cores. Set LP_NUM_THREADS to override.
+os.environ.setdefault("LP_NUM_THREADS", "1")
+
+from pamae.data.labels import phase_labels  # noqa: E402
+from pamae.data.store import atomic_file  # noqa: E402
+from pamae.tasks import get_task, make_env  # noqa: E402
+from pamae.tasks.base import PamaeTask  # noqa: E402
 
 
 class ChunkPolicy(Protocol):
@@ -181,13 +186,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
     )
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
 
 
 def run(args: argparse.Namespace) -> None:
+    import torch
+
     from pamae.models.policy import load_policy
 
+    torch.set_num_threads(args.threads)
     if not args.policy.is_file():
         raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
     policy = load_policy(args.policy)
