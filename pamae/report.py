@@ -168,6 +168,23 @@ def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float]
     return [(text, paired_difference(episodes, a, b)) for text, a, b in pairs]
 
 
+def largest_drop_row(drops: dict[str, float]) -> str:
+    """The claim that -R hurts most: supported only if -R alone has the lowest average."""
+    low = min(drops.values())
+    lowest = [name for name, value in drops.items() if value == low]
+    if lowest == ["-R"]:
+        answer = "supported"
+    elif "-R" in lowest:
+        answer = f"not supported ({', '.join(lowest)} tie)"
+    else:
+        answer = "not supported"
+    return (
+        f"| -R is the largest drop among the ablations | lowest Avg.: {', '.join(lowest)} ({low:.1f}%) | - | "
+        + answer
+        + " |"
+    )
+
+
 def comparison_markdown(
     ours1: pd.DataFrame,
     ours2: pd.DataFrame,
@@ -234,13 +251,7 @@ def comparison_markdown(
         c: ours2.loc[ours2["Task"] == "Avg.", c].item() for c in ("-S1", "-R", "-P") if c in ours2.columns
     }
     if drops:
-        lowest = min(drops, key=drops.get)
-        lines.append(
-            "| -R is the largest drop among the ablations"
-            + f" | lowest Avg.: {lowest} ({drops[lowest]:.1f}%) | - | "
-            + ("supported" if lowest == "-R" else "not supported")
-            + " |"
-        )
+        lines.append(largest_drop_row(drops))
     lines += [
         "",
         "## Routing (paper: PAMAE(pi0) run length 8 chunks, PCP 89.0%)",

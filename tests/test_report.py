@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from pamae.config import REPO_ROOT
-from pamae.report import TABLE1_ROWS, TABLE2_COLUMNS, TASK_COLUMNS, run, verdict
+from pamae.report import TABLE1_ROWS, TABLE2_COLUMNS, TASK_COLUMNS, largest_drop_row, run, verdict
 
 METHODS = sorted(set(TABLE1_ROWS) | set(TABLE2_COLUMNS))
 
@@ -95,6 +95,12 @@ def test_routing_and_comparison(report_dir):
     assert "| PAMAE(pi0) beats its backbone pi0 | +30.0 |" in text
     assert "-R is the largest drop among the ablations | lowest Avg.: -R (30.0%) | - | supported" in text
     assert "| pi0 | 50.0 / 77.0 |" in text  # ours / the paper's
+
+
+def test_largest_drop_needs_a_unique_lowest_ablation():
+    assert largest_drop_row({"-S1": 40.0, "-R": 30.0, "-P": 35.0}).endswith("| supported |")
+    assert largest_drop_row({"-S1": 30.0, "-R": 30.0, "-P": 35.0}).endswith("not supported (-S1, -R tie) |")
+    assert "lowest Avg.: -P (20.0%)" in largest_drop_row({"-S1": 40.0, "-R": 30.0, "-P": 20.0})
 
 
 def test_verdicts():
