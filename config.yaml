@@ -1,6 +1,7 @@
 # PAMAE replication: one file for every hyper-parameter, validated against
 # workflow/schemas/config.schema.yaml (unknown keys and wrong types stop the run).
-# Pick a scale with `--config scale=NAME`; scales change sizes and counts only, never code paths.
+# Pick a scale with `--config scale=NAME`; scales change sizes, counts and the task randomization
+# factor only, never code paths.
 
 scale: cpu
 
@@ -27,6 +28,7 @@ scales:
       demo_seed_start: 0
       max_attempts_factor: 3
       image_size: 32
+      randomization: 1.0
     model:
       width: 32
       heads: 2
@@ -52,6 +54,9 @@ scales:
       demo_seed_start: 0
       max_attempts_factor: 2
       image_size: 84
+      # continuous task ranges (object poses, fixture jitter) shrunk to 20% about their middle:
+      # at the full ranges the cpu-scale policies succeeded in 0 of 150 rollouts (README)
+      randomization: 0.2
     model:
       width: 64
       heads: 4
@@ -62,7 +67,7 @@ scales:
       image_channels: [32, 64, 64]
       image_grid: 3
     train:
-      pretrain: {steps: 4000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
+      pretrain: {steps: 6000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
       finetune: {steps: 2000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
       weight_decay: 0.01
       grad_clip: 1.0
@@ -75,6 +80,7 @@ scales:
       demo_seed_start: 0
       max_attempts_factor: 2
       image_size: 256
+      randomization: 1.0
     model:
       width: 256
       heads: 8

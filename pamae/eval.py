@@ -146,6 +146,7 @@ def evaluate(
     thresholds: dict,
     show_progress: bool = True,
     max_steps: int | None = None,
+    randomization: float = 1.0,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Episode table and per-chunk routing table for `trials` rollouts (time limit: the task's)."""
     spec = get_task(task_id)
@@ -154,7 +155,9 @@ def evaluate(
     if execute <= 0:
         raise ValueError(f"--execute must be positive, got {execute}")
     size = int(getattr(policy, "image_size", 84))
-    env = make_env(task_id, has_offscreen_renderer=policy.needs_images, camera_size=size)
+    env = make_env(
+        task_id, has_offscreen_renderer=policy.needs_images, camera_size=size, randomization=randomization
+    )
     max_steps = max_steps or spec.env_cls.default_horizon
     episodes, chunks = [], []
     for trial in tqdm(range(trials), desc=f"eval {task_id} seed {seed}", disable=not show_progress):
@@ -186,6 +189,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
     )
+    parser.add_argument(
+        "--randomization",
+        type=float,
+        default=1.0,
+        help="task randomization factor of the training demos (default 1: the full task)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
@@ -210,6 +219,7 @@ def run(args: argparse.Namespace) -> None:
         args.execute,
         thresholds,
         max_steps=args.max_steps,
+        randomization=args.randomization,
     )
     episodes.insert(0, "method", args.method)
     if len(chunks):

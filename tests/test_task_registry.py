@@ -1,9 +1,11 @@
 """All five tasks are registered, buildable by name, and their experts describe their stages."""
 
+import numpy as np
 import pytest
 
 import pamae.tasks
 from pamae.sim import robosuite
+from pamae.tasks.base import HIDDEN_GROUP, SHOWN_GROUP
 
 
 @pytest.mark.parametrize("task_id", pamae.tasks.TASK_IDS)
@@ -24,3 +26,45 @@ def test_every_expert_stage_has_a_coarse_phase(task_id):
 def test_unknown_task_lists_the_known_ones():
     with pytest.raises(ValueError, match="unknown task 'dishes'; known tasks: cup_upright, drawer_cycle"):
         pamae.tasks.get_task("dishes")
+
+
+def meta_values(env, seeds, skip: tuple[str, ...] = ()) -> np.ndarray:
+    """Every continuous number of each episode's meta (but `skip`), one row per seed."""
+    rows = []
+    for seed in seeds:
+        env.reset_episode(seed)
+        meta = env.get_ep_meta()
+        kept = [v for k, v in sorted(meta.items()) if isinstance(v, list | float) and k not in skip]
+        rows.append(np.concatenate([np.ravel(value) for value in kept]))
+    return np.array(rows, dtype=float)
+
+
+@pytest.mark.parametrize("task_id", pamae.tasks.TASK_IDS)
+def test_randomization_factor_shrinks_the_continuous_ranges(task_id):
+    seeds = range(12)
+    full = pamae.tasks.make_env(task_id)
+    narrow = pamae.tasks.make_env(task_id, randomization=0.2)
+    skip = ("object_xy",)  # T.C.'s layout keeps its corner permutation: see its own test
+    spread_full = meta_values(full, seeds, skip).std(axis=0)
+    spread_narrow = meta_values(narrow, seeds, skip).std(axis=0)
+    full.close()
+    narrow.close()
+    varied = spread_full > 1e-6
+    assert varied.any()
+    # a fifth of each range: about a fifth of the spread
+    assert np.median(spread_narrow[varied] / spread_full[varied]) < 0.5
+
+
+@pytest.mark.parametrize("value", [0.0, 1.5])
+def test_randomization_outside_unit_interval_is_refused(value):
+    with pytest.raises(ValueError, match=f"randomization must be in \\(0, 1\\], got {value}"):
+        pamae.tasks.make_env("shelf_insert", randomization=value)
+
+
+def test_cameras_draw_the_robot_with_its_collision_geoms():
+    env = pamae.tasks.make_env("shelf_insert")
+    model = env.sim.model
+    robot_root = model.body_rootid[model.body_name2id(env.robots[0].robot_model.root_body)]
+    groups = set(model.geom_group[model.body_rootid[model.geom_bodyid] == robot_root].tolist())
+    env.close()
+    assert groups == {HIDDEN_GROUP, SHOWN_GROUP}  # visual meshes hidden, collision shapes drawn

@@ -17,11 +17,15 @@ from pamae.tasks.table_cleaning import (
     BIN_RIM_Z,
     BINS,
     OBJECT_MIN_SPACING,
+    OBJECT_X_RANGE,
+    OBJECT_Y_RANGE,
+    OBJECT_YAW_RANGE,
     OBJECTS,
     SUCCESS_MAX_SPEED,
     TABLE_TOP,
     TableCleaning,
     TableCleaningExpert,
+    sample_layout,
 )
 
 TASK = "table_cleaning"
@@ -177,3 +181,19 @@ def test_expert_succeeds(env: TableCleaning, seed: int) -> None:
     gripper = np.array(record.gripper)
     assert np.any(np.diff(gripper) < -0.02), "the gripper must close on the object"
     assert gripper[-1] > gripper.min() + 0.02, "and open again before success"
+
+
+@pytest.mark.parametrize("spread", [1.0, 0.2])
+def test_layout_keeps_spacing_and_shrinks_toward_corners(spread: float) -> None:
+    rng = np.random.default_rng(3)
+    corners = np.array(list(itertools.product(OBJECT_X_RANGE, OBJECT_Y_RANGE)))
+    half_box = np.array([OBJECT_X_RANGE[1], OBJECT_Y_RANGE[1]])
+    for _ in range(20):
+        xy, yaw = sample_layout(rng, len(OBJECTS), spread)
+        points = np.array(xy)
+        for a, b in itertools.combinations(points, 2):
+            assert np.linalg.norm(a - b) >= OBJECT_MIN_SPACING - 1e-6
+        # every object lies in the box shrunk by `spread` toward one of the corners' points
+        offsets = np.abs(points[:, None, :] - (1.0 - spread) * corners[None, :, :])
+        assert (offsets <= spread * half_box + 1e-6).all(axis=2).any(axis=1).all()
+        assert np.all(np.abs(yaw) <= spread * OBJECT_YAW_RANGE[1] + 1e-6)

@@ -36,9 +36,9 @@ def package_versions() -> dict[str, str]:
     return found
 
 
-def collection_env_kwargs() -> dict:
+def collection_env_kwargs(randomization: float = 1.0) -> dict:
     """Everything `robosuite.make(env_name, **kwargs)` needs to rebuild the collection env."""
-    return {"robots": "Panda", "controller_configs": panda_osc_config()}
+    return {"robots": "Panda", "controller_configs": panda_osc_config(), "randomization": randomization}
 
 
 def records_to_tables(
@@ -92,6 +92,7 @@ def collect(
     max_attempts: int | None = None,
     overwrite: bool = False,
     show_progress: bool = True,
+    randomization: float = 1.0,
 ) -> dict:
     """Collect `episodes` successful expert demos of `task_id` into the store at `out`."""
     spec = get_task(task_id)
@@ -103,7 +104,7 @@ def collect(
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
-    env_kwargs = collection_env_kwargs()
+    env_kwargs = collection_env_kwargs(randomization)
     env = make_env(task_id, **env_kwargs)
     expert = spec.expert_cls(env)
     records: list[EpisodeRecord] = []
@@ -143,11 +144,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, required=True, help="seed of the first attempt")
     parser.add_argument("--out", type=Path, required=True, help="store directory to create")
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many (default 2N)")
+    parser.add_argument(
+        "--randomization",
+        type=float,
+        default=1.0,
+        help="task randomization factor in (0, 1] (default 1: the full task)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
 
 
 def run(args: argparse.Namespace) -> None:
-    info = collect(args.task, args.episodes, args.seed, args.out, args.max_attempts, args.overwrite)
+    info = collect(
+        args.task,
+        args.episodes,
+        args.seed,
+        args.out,
+        args.max_attempts,
+        args.overwrite,
+        randomization=args.randomization,
+    )
     expert = info["expert"]
     print(
         f"{args.task}: kept {expert['successes']} episodes from {expert['attempts']} attempts "

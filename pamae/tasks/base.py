@@ -10,6 +10,10 @@ A task subclasses `PamaeTask` and fills in four hooks:
   fixture `body_pos`, joint angles);
 - `_check_success()`.
 
+Randomization: every continuous range a task draws from goes through `draw_uniform`, which
+shrinks it about its midpoint by the env's `randomization` factor (1 = the full task; scales
+set it in config as `data.randomization`); discrete choices (which object, which bin) stay.
+
 Seeds: `reset_episode(seed)` reseeds the env's generator *in place* (placement samplers hold a
 reference to it) and resets, so an episode is a pure function of its seed. Replays go through
 `reset_from_xml_string`, which sets `deterministic_reset`; then nothing is re-drawn and the
@@ -34,6 +38,9 @@ from robosuite.utils.transform_utils import mat2quat
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
+# robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
+# also draws group 2 and skips group 3
+COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
 
 
 class PamaeTask(ManipulationEnv):
@@ -57,8 +64,12 @@ class PamaeTask(ManipulationEnv):
         ignore_done: bool = True,
         hard_reset: bool = False,
         seed: int = 0,
+        randomization: float = 1.0,
         **kwargs: Any,
     ) -> None:
+        if not 0.0 < float(randomization) <= 1.0:
+            raise ValueError(f"{type(self).__name__}: randomization must be in (0, 1], got {randomization}")
+        self.randomization = float(randomization)
         self.camera_size = int(camera_size)
         self._episode_rng_seed = seed
         if has_offscreen_renderer is None:
@@ -101,6 +112,15 @@ class PamaeTask(ManipulationEnv):
     def stage_hint(self) -> dict:
         """Extra per-step facts that a task wants logged (optional)."""
         return {}
+
+    def draw_uniform(self, rng: np.random.Generator, low: float, high: float, size: int | None = None) -> Any:
+        """Uniform draw from [low, high] shrunk about its midpoint by `randomization`.
+
+        One draw per call at any factor, so a seed keeps the same sequence of choices; a
+        smaller factor makes the scenes of a scale closer to each other (an easier task).
+        """
+        middle, half = (low + high) / 2.0, (high - low) / 2.0 * self.randomization
+        return rng.uniform(middle - half, middle + half, size)
 
     # ----- robosuite plumbing ---------------------------------------------------------------
     def _load_model(self) -> None:
@@ -151,6 +171,24 @@ class PamaeTask(ManipulationEnv):
     def _setup_references(self) -> None:
         super()._setup_references()
         self._finger_qpos_idx = list(self.robots[0]._ref_gripper_joint_pos_indexes["right"])
+        self._draw_robot_with_collision_meshes()
+
+    def _draw_robot_with_collision_meshes(self) -> None:
+        """Cameras see the robot's simple collision shapes instead of its detailed visual meshes.
+
+        Software rendering is geometry-bound: the Panda's visual meshes (with gripper and mount)
+        hold ~90% of the scene's triangles, and swapping them makes a camera pair about 4x
+        faster (84 px, llvmpipe) while objects and fixtures look the same. Only geom groups
+        change, never contacts; collection, rendering and evaluation all build the env through
+        this class, so training and rollout images match.
+        """
+        model = self.sim.model
+        robot_root = model.body_rootid[model.body_name2id(self.robots[0].robot_model.root_body)]
+        on_robot = model.body_rootid[model.geom_bodyid] == robot_root
+        visual = on_robot & (model.geom_group == VISUAL_GROUP)
+        collision = on_robot & (model.geom_group == COLLISION_GROUP)
+        model.geom_group[visual] = HIDDEN_GROUP
+        model.geom_group[collision] = SHOWN_GROUP
 
     # ----- public API used by experts, collection and evaluation ---------------------------
     def reset_episode(self, seed: int) -> dict:

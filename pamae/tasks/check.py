@@ -16,10 +16,16 @@ from pamae.tasks import get_task, make_env
 from pamae.tasks.rollout import run_expert_episode
 
 
-def check_expert(task_id: str, num_seeds: int, start_seed: int = 0, show_progress: bool = True) -> dict:
+def check_expert(
+    task_id: str,
+    num_seeds: int,
+    start_seed: int = 0,
+    show_progress: bool = True,
+    randomization: float = 1.0,
+) -> dict:
     """Run the expert on seeds start..start+num_seeds-1 and summarise the outcome."""
     spec = get_task(task_id)
-    env = make_env(task_id)
+    env = make_env(task_id, randomization=randomization)
     expert = spec.expert_cls(env)
     lengths, failures, warnings, steps = [], [], 0, 0
     started = time.perf_counter()
@@ -63,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, help="task id, e.g. drawer_cycle, or 'all'")
     parser.add_argument("--seeds", type=int, default=100, help="number of consecutive seeds")
     parser.add_argument("--start", type=int, default=0, help="first seed")
+    parser.add_argument(
+        "--randomization",
+        type=float,
+        default=1.0,
+        help="task randomization factor in (0, 1] (default 1: the full task)",
+    )
 
 
 def run(args: argparse.Namespace) -> None:
@@ -71,4 +83,7 @@ def run(args: argparse.Namespace) -> None:
     if args.seeds <= 0:
         raise ValueError(f"--seeds must be positive, got {args.seeds}")
     for task_id in TASK_IDS if args.task == "all" else [args.task]:
-        print(format_report(check_expert(task_id, args.seeds, args.start)), flush=True)
+        print(
+            format_report(check_expert(task_id, args.seeds, args.start, randomization=args.randomization)),
+            flush=True,
+        )

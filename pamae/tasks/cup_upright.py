@@ -132,11 +132,12 @@ class CupUpright(PamaeTask):
         return float(self.table_offset[2])
 
     def _sample_episode(self, rng: np.random.Generator) -> dict:
+        draw = self.draw_uniform
         return {
             "instruction": "stand the orange cup upright on the green target",
-            "cup_xy": [float(rng.uniform(*CUP_X_RANGE)), float(rng.uniform(*CUP_Y_RANGE))],
-            "cup_yaw": float(CUP_YAW_CENTER + rng.uniform(-CUP_YAW_RANGE, CUP_YAW_RANGE)),
-            "target_xy": [float(rng.uniform(*TARGET_X_RANGE)), float(rng.uniform(*TARGET_Y_RANGE))],
+            "cup_xy": [float(draw(rng, *CUP_X_RANGE)), float(draw(rng, *CUP_Y_RANGE))],
+            "cup_yaw": float(CUP_YAW_CENTER + draw(rng, -CUP_YAW_RANGE, CUP_YAW_RANGE)),
+            "target_xy": [float(draw(rng, *TARGET_X_RANGE)), float(draw(rng, *TARGET_Y_RANGE))],
         }
 
     def _apply_episode(self, meta: dict, rng: np.random.Generator) -> None:

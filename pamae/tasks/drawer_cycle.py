@@ -92,10 +92,11 @@ class DrawerCycle(PamaeTask):
 
     # ----- episode sampling -----------------------------------------------------------------
     def _sample_episode(self, rng: np.random.Generator) -> dict:
-        cabinet_xy = np.array(CABINET_XY_NOMINAL) + rng.uniform(-CABINET_XY_RANGE, CABINET_XY_RANGE, 2)
-        cabinet_yaw = CABINET_YAW_NOMINAL + rng.uniform(-CABINET_YAW_RANGE, CABINET_YAW_RANGE)
-        cube_xy = np.array([rng.uniform(*CUBE_X_RANGE), rng.uniform(*CUBE_Y_RANGE)])
-        cube_yaw = rng.uniform(-CUBE_YAW_RANGE, CUBE_YAW_RANGE)
+        draw = self.draw_uniform
+        cabinet_xy = np.array(CABINET_XY_NOMINAL) + draw(rng, -CABINET_XY_RANGE, CABINET_XY_RANGE, 2)
+        cabinet_yaw = CABINET_YAW_NOMINAL + draw(rng, -CABINET_YAW_RANGE, CABINET_YAW_RANGE)
+        cube_xy = np.array([draw(rng, *CUBE_X_RANGE), draw(rng, *CUBE_Y_RANGE)])
+        cube_yaw = draw(rng, -CUBE_YAW_RANGE, CUBE_YAW_RANGE)
         return {
             "instruction": INSTRUCTION,
             "cabinet_xy": cabinet_xy.tolist(),

@@ -100,13 +100,14 @@ class LidOpen(PamaeTask):
 
     # ----- episode ------------------------------------------------------------------------------
     def _sample_episode(self, rng: np.random.Generator) -> dict:
+        draw = self.draw_uniform
         return {
             "instruction": "open the lid, put the red cube on the green pad, then close the lid",
-            "container_xy": [float(rng.uniform(*CONTAINER_X_RANGE)), float(rng.uniform(*CONTAINER_Y_RANGE))],
-            "container_yaw": float(rng.uniform(*CONTAINER_YAW_RANGE)),
-            "cube_offset": rng.uniform(-CUBE_OFFSET_RANGE, CUBE_OFFSET_RANGE, 2).tolist(),
-            "cube_yaw": float(rng.uniform(*CUBE_YAW_RANGE)),
-            "pad_xy": [float(rng.uniform(*PAD_X_RANGE)), float(rng.uniform(*PAD_Y_RANGE))],
+            "container_xy": [float(draw(rng, *CONTAINER_X_RANGE)), float(draw(rng, *CONTAINER_Y_RANGE))],
+            "container_yaw": float(draw(rng, *CONTAINER_YAW_RANGE)),
+            "cube_offset": draw(rng, -CUBE_OFFSET_RANGE, CUBE_OFFSET_RANGE, 2).tolist(),
+            "cube_yaw": float(draw(rng, *CUBE_YAW_RANGE)),
+            "pad_xy": [float(draw(rng, *PAD_X_RANGE)), float(draw(rng, *PAD_Y_RANGE))],
         }
 
     def _apply_episode(self, meta: dict, rng: np.random.Generator) -> None:

@@ -136,14 +136,15 @@ class ShelfInsert(PamaeTask):
         self._shelf_body_id = self.sim.model.body_name2id(self.shelf.root_body)
 
     def _sample_episode(self, rng: np.random.Generator) -> dict:
-        block_xy = BLOCK_CENTER_XY + rng.uniform(-BLOCK_XY_RANGE, BLOCK_XY_RANGE, 2)
-        shelf_xy = SHELF_CENTER_XY + rng.uniform(-SHELF_XY_RANGE, SHELF_XY_RANGE, 2)
+        draw = self.draw_uniform
+        block_xy = BLOCK_CENTER_XY + draw(rng, -BLOCK_XY_RANGE, BLOCK_XY_RANGE, 2)
+        shelf_xy = SHELF_CENTER_XY + draw(rng, -SHELF_XY_RANGE, SHELF_XY_RANGE, 2)
         return {
             "instruction": "insert the red block into the shelf slot",
             "block_xy": block_xy.tolist(),
-            "block_yaw": float(rng.uniform(-BLOCK_YAW_RANGE, BLOCK_YAW_RANGE)),
+            "block_yaw": float(draw(rng, -BLOCK_YAW_RANGE, BLOCK_YAW_RANGE)),
             "shelf_xy": shelf_xy.tolist(),
-            "shelf_yaw": float(rng.uniform(-SHELF_YAW_RANGE, SHELF_YAW_RANGE)),
+            "shelf_yaw": float(draw(rng, -SHELF_YAW_RANGE, SHELF_YAW_RANGE)),
         }
 
     def _apply_episode(self, meta: dict, rng: np.random.Generator) -> None:

@@ -114,17 +114,34 @@ def make_object(spec: ObjectSpec) -> MujocoObject:
     )
 
 
-def sample_layout(rng: np.random.Generator, count: int) -> tuple[list[list[float]], list[float]]:
-    """Object centres (x, y) at least OBJECT_MIN_SPACING apart, by rejection, and yaws."""
+def sample_layout(
+    rng: np.random.Generator, count: int, spread: float = 1.0
+) -> tuple[list[list[float]], list[float]]:
+    """Object centres (x, y) at least OBJECT_MIN_SPACING apart, by rejection, and yaws.
+
+    Each object gets its own corner of the object box (a random permutation); its centre is
+    drawn from the box shrunk by `spread` toward that corner's point, so at spread 1 the
+    corners play no part and at small spread the layout is "which object sits where" plus a
+    small jitter (the box is too small to shrink four spaced objects toward one point).
+    """
+    corners = np.array([(x, y) for x in OBJECT_X_RANGE for y in OBJECT_Y_RANGE])
+    if count > len(corners):
+        raise ValueError(f"sample_layout places at most {len(corners)} objects, got {count}")
     while True:
         points: list[np.ndarray] = []
-        for _ in range(200):
-            candidate = np.array([rng.uniform(*OBJECT_X_RANGE), rng.uniform(*OBJECT_Y_RANGE)])
-            if all(np.linalg.norm(candidate - p) >= OBJECT_MIN_SPACING for p in points):
-                points.append(candidate)
-                if len(points) == count:
-                    yaws = rng.uniform(*OBJECT_YAW_RANGE, size=count)
-                    return [p.round(6).tolist() for p in points], yaws.round(6).tolist()
+        for corner in rng.permutation(len(corners))[:count]:
+            anchor = (1.0 - spread) * corners[corner]
+            for _ in range(200):
+                box = np.array([rng.uniform(*OBJECT_X_RANGE), rng.uniform(*OBJECT_Y_RANGE)])
+                candidate = anchor + spread * box
+                if all(np.linalg.norm(candidate - p) >= OBJECT_MIN_SPACING for p in points):
+                    points.append(candidate)
+                    break
+            else:
+                break  # this object found no room: draw the whole layout again
+        if len(points) == count:
+            yaws = spread * rng.uniform(*OBJECT_YAW_RANGE, size=count)
+            return [p.round(6).tolist() for p in points], yaws.round(6).tolist()
 
 
 class TableCleaning(PamaeTask):
@@ -146,10 +163,10 @@ class TableCleaning(PamaeTask):
         bin_xy = []
         for index in range(len(BINS)):
             side = 1.0 if (index == 0) == first_bin_left else -1.0
-            x = BIN_NOMINAL_X + rng.uniform(-BIN_X_JITTER, BIN_X_JITTER)
-            y = side * BIN_SIDE_Y + rng.uniform(-BIN_Y_JITTER, BIN_Y_JITTER)
+            x = BIN_NOMINAL_X + self.draw_uniform(rng, -BIN_X_JITTER, BIN_X_JITTER)
+            y = side * BIN_SIDE_Y + self.draw_uniform(rng, -BIN_Y_JITTER, BIN_Y_JITTER)
             bin_xy.append([round(float(x), 6), round(float(y), 6)])
-        object_xy, object_yaw = sample_layout(rng, len(OBJECTS))
+        object_xy, object_yaw = sample_layout(rng, len(OBJECTS), self.randomization)
         return {
             "instruction": f"put the {OBJECTS[target].label} in the {BINS[target_bin][0]}",
             "target": target,

@@ -10,6 +10,7 @@ rule collect:
         episodes=SCALE_CFG["data"]["demos_per_task"],
         seed=SCALE_CFG["data"]["demo_seed_start"],
         max_attempts=int(SCALE_CFG["data"]["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
+        randomization=SCALE_CFG["data"].get("randomization", 1.0),
     conda:
         CONDA_ENV
     benchmark:
@@ -18,7 +19,8 @@ rule collect:
         f"{RESULTS}/logs/collect/{{task}}.log",
     shell:
         "pamae collect --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
-        " --max-attempts {params.max_attempts} --out {output} --overwrite > {log} 2>&1"
+        " --max-attempts {params.max_attempts} --randomization {params.randomization}"
+        " --out {output} --overwrite > {log} 2>&1"
 
 
 rule render:

@@ -15,6 +15,7 @@ rule evaluate:
             f"--max-steps {SCALE_CFG['eval']['max_steps']}" if SCALE_CFG["eval"].get("max_steps") else ""
         ),
         seed_start=config["eval_seed_start"],
+        randomization=SCALE_CFG["data"].get("randomization", 1.0),
         labels=config["phase_labels"],
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
@@ -25,7 +26,7 @@ rule evaluate:
     shell:
         "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
         " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
-        " --eval-seed-start {params.seed_start} --delta-g {params.labels[delta_g]}"
+        " --eval-seed-start {params.seed_start} --randomization {params.randomization} --delta-g {params.labels[delta_g]}"
         " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
         " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
 

@@ -13,6 +13,7 @@ $defs:
       demo_seed_start: {type: integer, minimum: 0}
       max_attempts_factor: {type: number, minimum: 1}
       image_size: {type: integer, minimum: 16, maximum: 1024}
+      randomization: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
   scale:
     type: object
     additionalProperties: false
