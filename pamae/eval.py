@@ -36,7 +36,7 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae.data.labels import phase_labels  # noqa: E402
 from pamae.data.store import atomic_file  # noqa: E402
-from pamae.tasks import get_task, make_env  # noqa: E402
+from pamae.tasks import add_randomization_argument, get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
 
 
@@ -189,12 +189,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
     )
-    parser.add_argument(
-        "--randomization",
-        type=float,
-        default=1.0,
-        help="task randomization factor of the training demos (default 1: the full task)",
-    )
+    add_randomization_argument(parser)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from pamae.data.store import write_store
 from pamae.sim import panda_osc_config
-from pamae.tasks import TASK_IDS, get_task, make_env
+from pamae.tasks import TASK_IDS, add_randomization_argument, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
 
 
@@ -144,12 +144,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, required=True, help="seed of the first attempt")
     parser.add_argument("--out", type=Path, required=True, help="store directory to create")
     parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many (default 2N)")
-    parser.add_argument(
-        "--randomization",
-        type=float,
-        default=1.0,
-        help="task randomization factor in (0, 1] (default 1: the full task)",
-    )
+    add_randomization_argument(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
 
 

@@ -12,7 +12,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from pamae.tasks import get_task, make_env
+from pamae.tasks import add_randomization_argument, get_task, make_env
 from pamae.tasks.rollout import run_expert_episode
 
 
@@ -69,12 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, help="task id, e.g. drawer_cycle, or 'all'")
     parser.add_argument("--seeds", type=int, default=100, help="number of consecutive seeds")
     parser.add_argument("--start", type=int, default=0, help="first seed")
-    parser.add_argument(
-        "--randomization",
-        type=float,
-        default=1.0,
-        help="task randomization factor in (0, 1] (default 1: the full task)",
-    )
+    add_randomization_argument(parser)
 
 
 def run(args: argparse.Namespace) -> None:

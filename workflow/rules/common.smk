@@ -17,6 +17,8 @@ SCALE = config["scale"]
 SCALE_CFG = config["scales"][SCALE]
 TASKS = config["tasks"]
 RESULTS = f"results/{SCALE}"
+# task randomization factor of demos and trials; absent means the full task (the schema default)
+RANDOMIZATION = SCALE_CFG["data"].get("randomization", 1.0)
 REPO = Path(workflow.basedir)
 # used only with --software-deployment-method conda (e.g. on a cluster); local runs use the venv
 CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")

@@ -10,7 +10,7 @@ rule collect:
         episodes=SCALE_CFG["data"]["demos_per_task"],
         seed=SCALE_CFG["data"]["demo_seed_start"],
         max_attempts=int(SCALE_CFG["data"]["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
-        randomization=SCALE_CFG["data"].get("randomization", 1.0),
+        randomization=RANDOMIZATION,
     conda:
         CONDA_ENV
     benchmark:

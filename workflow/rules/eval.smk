@@ -15,7 +15,7 @@ rule evaluate:
             f"--max-steps {SCALE_CFG['eval']['max_steps']}" if SCALE_CFG["eval"].get("max_steps") else ""
         ),
         seed_start=config["eval_seed_start"],
-        randomization=SCALE_CFG["data"].get("randomization", 1.0),
+        randomization=RANDOMIZATION,
         labels=config["phase_labels"],
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
