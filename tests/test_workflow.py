@@ -56,7 +56,8 @@ def snakemake(workdir: Path, *args: str, config: tuple[str, ...] = ()) -> subpro
         "scale=smoke",
         *config,
     ]
-    return subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=1800)
+    # one smoke DAG takes about 10 min alone on 2 cores; the limit leaves room for a loaded machine
+    return subprocess.run(command, cwd=workdir, env=env, capture_output=True, text=True, timeout=3600)
 
 
 def planned_jobs(dry_run_output: str) -> dict[str, int]:
