@@ -134,22 +134,24 @@ def routing_table(chunks: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).round(3)
 
 
-def paired_difference(episodes: pd.DataFrame, better: str, worse: str) -> tuple[float, float, float] | None:
-    """Mean over seeds of (avg success of `better` - of `worse`) with a bootstrap 95% interval."""
+def paired_difference(
+    episodes: pd.DataFrame, better: str, worse: str
+) -> tuple[float, float, float, int] | None:
+    """Mean over shared seeds of (avg success of `better` - of `worse`), bootstrap 95% interval, seeds."""
     a, b = per_seed_average(episodes, better), per_seed_average(episodes, worse)
     seeds = a.index.intersection(b.index)
     if len(seeds) == 0:
         return None
     diff = (a[seeds] - b[seeds]).to_numpy()
     low, high = bootstrap_mean_interval(diff, seed=BOOTSTRAP_SEED)
-    return float(diff.mean()), low, high
+    return float(diff.mean()), low, high, len(seeds)
 
 
-def verdict(result: tuple[float, float, float] | None, seeds: int) -> str:
+def verdict(result: tuple[float, float, float, int] | None) -> str:
     """Our answer to one claim; a bootstrap over fewer than MIN_SEEDS_FOR_VERDICT seeds is no test."""
     if result is None:
         return "not measured (a method is missing)"
-    mean, low, high = result
+    mean, low, high, seeds = result
     if low > 0 and seeds < MIN_SEEDS_FOR_VERDICT:
         return (
             f"same direction, untested: {seeds} training seeds "
@@ -162,7 +164,7 @@ def verdict(result: tuple[float, float, float] | None, seeds: int) -> str:
     return "not supported (our difference is <= 0)"
 
 
-def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float] | None]]:
+def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float, int] | None]]:
     """The paper's comparative claims as (statement, paired difference) pairs."""
     pairs = [
         ("PAMAE(pi0) beats its backbone pi0", "pamae_pi0", "pi0"),
@@ -255,7 +257,7 @@ def comparison_markdown(
             if result is None
             else (f"{100 * result[0]:+.1f}", f"{100 * result[1]:+.1f} to {100 * result[2]:+.1f}")
         )
-        lines.append(f"| {text} | {numbers[0]} | {numbers[1]} | {verdict(result, seeds)} |")
+        lines.append(f"| {text} | {numbers[0]} | {numbers[1]} | {verdict(result)} |")
     drops = {
         c: ours2.loc[ours2["Task"] == "Avg.", c].item() for c in ("-S1", "-R", "-P") if c in ours2.columns
     }

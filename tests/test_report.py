@@ -104,14 +104,14 @@ def test_largest_drop_needs_a_unique_lowest_ablation():
 
 
 def test_verdicts():
-    assert verdict((0.1, 0.02, 0.2), seeds=5).startswith("supported")
-    assert verdict((0.1, -0.02, 0.2), seeds=5).startswith("same direction, not significant")
-    assert verdict((-0.1, -0.2, 0.0), seeds=5).startswith("not supported")
-    assert verdict(None, seeds=5).startswith("not measured")
+    assert verdict((0.1, 0.02, 0.2, 5)).startswith("supported")
+    assert verdict((0.1, -0.02, 0.2, 5)).startswith("same direction, not significant")
+    assert verdict((-0.1, -0.2, 0.0, 5)).startswith("not supported")
+    assert verdict(None).startswith("not measured")
 
 
 def test_two_seeds_never_support_a_claim():
-    assert verdict((0.1, 0.02, 0.2), seeds=2) == (
+    assert verdict((0.1, 0.02, 0.2, 2)) == (
         "same direction, untested: 2 training seeds (the bootstrap needs at least 3)"
     )
-    assert verdict((-0.1, -0.2, -0.05), seeds=2).startswith("not supported")
+    assert verdict((-0.1, -0.2, -0.05, 2)).startswith("not supported")
