@@ -54,9 +54,10 @@ scales:
       demo_seed_start: 0
       max_attempts_factor: 2
       image_size: 84
-      # continuous task ranges (object poses, fixture jitter) shrunk to 20% about their middle:
-      # at the full ranges the cpu-scale policies succeeded in 0 of 150 rollouts (README)
-      randomization: 0.2
+      # continuous task ranges (object poses, fixture jitter) shrunk to 10% about their middle:
+      # at the full ranges the cpu-scale policies succeeded in 0 of 150 rollouts, at 20% pi0
+      # averaged 18% with three tasks at 0% (README)
+      randomization: 0.1
     model:
       width: 64
       heads: 4
@@ -68,7 +69,7 @@ scales:
       image_grid: 3
     train:
       pretrain: {steps: 6000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
-      finetune: {steps: 2000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
+      finetune: {steps: 1200, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 500

@@ -2,8 +2,8 @@
 
 robosuite reads its macros and builds its logger at import time, so the settings must be in
 place before the first import: EGL rendering unless the user chose another backend, images
-in OpenCV convention (upright), and none of the import-time advice about private macro files
-or optional robot packages that we do not use.
+in OpenCV convention (upright), a 4 ms physics step, and none of the import-time advice about
+private macro files or optional robot packages that we do not use.
 """
 
 from __future__ import annotations
@@ -30,8 +30,21 @@ for _handler in _logger.handlers:
 _logger.setLevel(logging.WARNING)
 
 macros.IMAGE_CONVENTION = "opencv"
+# Physics step (robosuite's default is 2 ms). At control_freq 20 an action runs 50 ms / step
+# substeps, and robosuite runs its OSC controller in Python once per substep: that loop, not
+# MuJoCo, is most of an env step. 5 ms gives 10 substeps instead of 25 (the step must divide
+# 50 ms: robosuite truncates the ratio); every scripted expert still succeeds without MuJoCo
+# warnings (`pamae check-expert --task all`, README).
+SIMULATION_TIMESTEP = 0.005
+macros.SIMULATION_TIMESTEP = SIMULATION_TIMESTEP
 
-__all__ = ["robosuite", "macros", "load_composite_controller_config", "panda_osc_config"]
+__all__ = [
+    "SIMULATION_TIMESTEP",
+    "load_composite_controller_config",
+    "macros",
+    "panda_osc_config",
+    "robosuite",
+]
 
 
 def panda_osc_config() -> dict:

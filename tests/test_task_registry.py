@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import pamae.tasks
-from pamae.sim import robosuite
+from pamae.sim import SIMULATION_TIMESTEP, macros, robosuite
 from pamae.tasks.base import HIDDEN_GROUP, SHOWN_GROUP
 
 
@@ -21,6 +21,19 @@ def test_every_expert_stage_has_a_coarse_phase(task_id):
     expert = pamae.tasks.get_task(task_id).expert_cls
     assert len(expert.stage_phases) == len(expert.stages)
     assert set(expert.stage_phases) == {0, 1, 2}
+
+
+def test_physics_step_divides_the_control_step():
+    env = pamae.tasks.make_env("shelf_insert")
+    assert env.model_timestep == SIMULATION_TIMESTEP == env.sim.model.opt.timestep
+    assert env.control_timestep / env.model_timestep == 10
+    env.close()
+
+
+def test_a_physics_step_that_does_not_divide_the_control_step_is_refused(monkeypatch):
+    monkeypatch.setattr(macros, "SIMULATION_TIMESTEP", 0.004)  # 50 ms / 4 ms = 12.5 substeps
+    with pytest.raises(ValueError, match="physics step 0.004 s does not divide the control step 0.05 s"):
+        pamae.tasks.make_env("shelf_insert")
 
 
 def test_unknown_task_lists_the_known_ones():

@@ -92,6 +92,12 @@ class PamaeTask(ManipulationEnv):
         )
         if self.action_dim != 7:
             raise RuntimeError(f"{type(self).__name__}: expected a 7-D action, got {self.action_dim}")
+        substeps = self.control_timestep / self.model_timestep
+        if abs(substeps - round(substeps)) > 1e-9:  # robosuite would silently run int(substeps)
+            raise ValueError(
+                f"{type(self).__name__}: physics step {self.model_timestep} s does not divide the "
+                f"control step {self.control_timestep} s (pamae.sim.SIMULATION_TIMESTEP)"
+            )
 
     # ----- hooks for subclasses -------------------------------------------------------------
     def _build_objects(self) -> list:
