@@ -15,7 +15,7 @@ from PIL import Image
 
 from pamae.config import DEFAULT_CONFIG
 from pamae.data.store import write_store
-from pamae.models.config import ModelConfig
+from pamae.models.config import STATE_DIM, ModelConfig
 
 # the tiny model shared by the model tests: every size at its smallest useful value
 TINY_MODEL = ModelConfig(
@@ -52,7 +52,7 @@ def make_store(
         t = np.arange(n)
         closed = (t >= n // 3) & (t < 2 * n // 3)
         gripper = np.where(closed, 0.1, 1.0).astype(np.float32)
-        state = rng.normal(size=(n, 9)).astype(np.float32)
+        state = rng.normal(size=(n, STATE_DIM)).astype(np.float32)
         state[:, 7], state[:, 8] = gripper * 0.04, -gripper * 0.04
         action = rng.uniform(-1, 1, size=(n, 7)).astype(np.float32)
         action[:, 6] = np.where(closed, 1.0, -1.0)

@@ -9,6 +9,7 @@ from pamae.cli import main as pamae_main
 from pamae.data.collect import collect
 from pamae.data.render import decode_png, render_store, restore_episode
 from pamae.data.store import DATA_FILE, IMAGE_KEYS, read_store
+from pamae.models.config import STATE_DIM
 from pamae.sim import robosuite
 
 TASK = "table_cleaning"
@@ -34,7 +35,7 @@ def test_store_records_expert_and_env_args(demos):
     assert store.episodes["success"].all()
     assert store.episodes["length"].sum() == len(store.frames)
     assert store.vectors("action").shape[1] == 7
-    assert store.vectors("observation.state").shape[1] == 9
+    assert store.vectors("observation.state").shape[1] == STATE_DIM
     first = store.episodes.iloc[0]
     assert first["model_file"].lstrip().startswith("<mujoco")
     assert json.loads(first["ep_meta"])["instruction"] == first["instruction"]

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pamae.eval import chunk_rows, evaluate, run_episode
+from pamae.models.config import STATE_DIM
 from pamae.tasks import get_task, make_env
 
 TASK = "shelf_insert"
@@ -23,7 +24,7 @@ class ZeroPolicy:
         self.resets.append(seed)
 
     def predict_chunk(self, obs, history):
-        assert obs["state"].shape == (9,) and isinstance(obs["instruction"], str)
+        assert obs["state"].shape == (STATE_DIM,) and isinstance(obs["instruction"], str)
         weights = np.zeros((3, self.experts), dtype=np.float32)
         weights[:, history["t"] % self.experts] = 1.0
         return np.zeros((self.horizon, 7), dtype=np.float32), {"weights": weights}

@@ -8,7 +8,7 @@ from _policy_data import TINY_MODEL
 from pamae.config import load_config
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.backbone import Backbone
-from pamae.models.config import MethodConfig
+from pamae.models.config import STATE_DIM, MethodConfig
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.layers import AdaRMSNorm, RMSNorm
 from pamae.models.normalize import Normalizer, discretize, undiscretize
@@ -41,7 +41,7 @@ def test_state_discretization_round_trips_within_one_bin():
 @pytest.mark.parametrize("mode", ["zscore", "quantile"])
 def test_normalizers_round_trip(mode):
     rng = np.random.default_rng(0)
-    state, action = rng.normal(2, 3, size=(500, 9)), rng.uniform(-1, 1, size=(500, 7))
+    state, action = rng.normal(2, 3, size=(500, STATE_DIM)), rng.uniform(-1, 1, size=(500, 7))
     norm = Normalizer.fit(mode, state, action)
     x = torch.as_tensor(state[:10], dtype=torch.float32)
     torch.testing.assert_close(norm.unnormalize("state", norm.normalize("state", x)), x, atol=1e-5, rtol=1e-5)
@@ -54,14 +54,14 @@ def test_normalizers_round_trip(mode):
         torch.testing.assert_close(norm.normalize("action", q99), torch.ones(7), atol=1e-5, rtol=0)
     else:
         z = norm.normalize("state", torch.as_tensor(state, dtype=torch.float32))
-        torch.testing.assert_close(z.mean(0), torch.zeros(9), atol=1e-4, rtol=0)
+        torch.testing.assert_close(z.mean(0), torch.zeros(STATE_DIM), atol=1e-4, rtol=0)
 
 
 def inputs(b=2, seed=0):
     g = torch.Generator().manual_seed(seed)
     images = torch.randint(0, 255, (b, 2, 32, 32, 3), generator=g, dtype=torch.uint8)
     tokens = torch.tensor([[2, 3, 4, 0, 0]] * b)
-    return images, tokens, torch.randn(b, 9, generator=g)
+    return images, tokens, torch.randn(b, STATE_DIM, generator=g)
 
 
 def test_backbone_variants_differ_in_state_tokens():
@@ -70,7 +70,7 @@ def test_backbone_variants_differ_in_state_tokens():
     images, tokens, state = inputs()
     ctx0, mask0 = pi0(images, tokens, state)
     ctx5, mask5 = pi05(images, tokens, state)
-    assert ctx0.shape == (2, 2 * 4 + 5, 16) and ctx5.shape == (2, 2 * 4 + 5 + 9, 16)
+    assert ctx0.shape == (2, 2 * 4 + 5, 16) and ctx5.shape == (2, 2 * 4 + 5 + STATE_DIM, 16)
     assert mask0[0].tolist() == [True] * 8 + [True] * 3 + [False] * 2
     torch.testing.assert_close(pi0(images, tokens, state + 1.0)[0], ctx0)  # pi0: no state in the prefix
     assert not torch.allclose(pi05(images, tokens, state + 1.0)[0], ctx5)  # pi05: discretized state tokens
@@ -80,7 +80,11 @@ def test_expert_variants_condition_differently():
     torch.manual_seed(0)
     context = torch.randn(2, 6, 16)
     cond = Conditioning(
-        context, torch.ones(2, 6, dtype=torch.bool), torch.randn(2, 9), torch.rand(2, 4), context.mean(1)
+        context,
+        torch.ones(2, 6, dtype=torch.bool),
+        torch.randn(2, STATE_DIM),
+        torch.rand(2, 4),
+        context.mean(1),
     )
     moved = Conditioning(context, cond.context_mask, cond.state + 1.0, cond.phi, cond.pooled)
     z, tau = torch.randn(2, 4, 7), torch.tensor([0.3, 0.9])
@@ -108,8 +112,8 @@ def test_phi_by_hand():
     np.testing.assert_allclose(phi_step(1, 0.5, 1.0, actions[0], 2.0), phi[1])
     np.testing.assert_allclose(phi_step(7, 0.2, 0.2, actions[1], 2.0)[3], 1.0)  # rho clipped at 1
     assert length_t95(np.arange(1, 101)) == pytest.approx(95.05)
-    state = np.zeros(9)
-    state[7:] = [0.02, -0.02]
+    state = np.zeros(STATE_DIM)
+    state[-2:] = [0.02, -0.02]
     assert gripper_opening(state) == pytest.approx(0.5)
 
 
@@ -134,7 +138,7 @@ def fake_checkpoint(method: MethodConfig, seed=0) -> dict:
     torch.manual_seed(seed)
     tok = WordTokenizer.build(["put the red cube in the bin"])
     rng = np.random.default_rng(0)
-    norm = Normalizer.fit("zscore", rng.normal(size=(50, 9)), rng.uniform(-1, 1, size=(50, 7)))
+    norm = Normalizer.fit("zscore", rng.normal(size=(50, STATE_DIM)), rng.uniform(-1, 1, size=(50, 7)))
     model = VLA(method, CFG, len(tok))
     return {
         "stage": "finetune",
@@ -153,7 +157,7 @@ def observation():
     return {
         "agentview": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
         "wrist": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-        "state": rng.normal(size=9).astype(np.float32),
+        "state": rng.normal(size=STATE_DIM).astype(np.float32),
         "instruction": "put the red cube in the bin",
     }
 
@@ -205,7 +209,11 @@ def test_progress_guidance_raises_predicted_progress():
     expert = ProgressExpert("pi0", CFG)
     context = torch.randn(3, 6, 16)
     cond = Conditioning(
-        context, torch.ones(3, 6, dtype=torch.bool), torch.randn(3, 9), torch.rand(3, 4), context.mean(1)
+        context,
+        torch.ones(3, 6, dtype=torch.bool),
+        torch.randn(3, STATE_DIM),
+        torch.rand(3, 4),
+        context.mean(1),
     )
     first = torch.randn(3, 16)
     noise = torch.randn(3, 4, 7, generator=torch.Generator().manual_seed(0))

@@ -4,6 +4,7 @@ import pytest
 import torch
 from _policy_data import TINY_MODEL
 
+from pamae.models.config import STATE_DIM
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.pamae import PamaeExpert, combine_experts, top_k_routing
 
@@ -16,7 +17,7 @@ def conditioning(b, seed=0):
     context = torch.randn(b, 6, CFG.width, generator=g)
     mask = torch.ones(b, 6, dtype=torch.bool)
     return Conditioning(
-        context, mask, torch.randn(b, 9, generator=g), torch.rand(b, 4, generator=g), context.mean(1)
+        context, mask, torch.randn(b, STATE_DIM, generator=g), torch.rand(b, 4, generator=g), context.mean(1)
     )
 
 

@@ -4,8 +4,11 @@ import numpy as np
 import pytest
 
 import pamae.tasks
+from pamae.models.config import STATE_DIM
+from pamae.models.phase import gripper_opening
 from pamae.sim import SIMULATION_TIMESTEP, macros, robosuite
 from pamae.tasks.base import HIDDEN_GROUP, SHOWN_GROUP
+from pamae.tasks.rollout import run_expert_episode
 
 
 @pytest.mark.parametrize("task_id", pamae.tasks.TASK_IDS)
@@ -34,6 +37,22 @@ def test_a_physics_step_that_does_not_divide_the_control_step_is_refused(monkeyp
     monkeypatch.setattr(macros, "SIMULATION_TIMESTEP", 0.004)  # 50 ms / 4 ms = 12.5 substeps
     with pytest.raises(ValueError, match="physics step 0.004 s does not divide the control step 0.05 s"):
         pamae.tasks.make_env("shelf_insert")
+
+
+def test_robot_state_is_continuous_along_an_expert_episode():
+    """Position, the eef rotation's first two matrix columns, the fingers; no sign flips."""
+    env = pamae.tasks.make_env("table_cleaning")
+    record = run_expert_episode(env, pamae.tasks.get_task("table_cleaning").expert_cls(env), seed=3)
+    states = np.array(record.robot_states)
+    assert states.shape[1] == STATE_DIM
+    columns = states[:, 3:9].reshape(-1, 2, 3)
+    np.testing.assert_allclose(np.linalg.norm(columns, axis=2), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.einsum("ti,ti->t", columns[:, 0], columns[:, 1]), 0.0, atol=1e-5)
+    assert np.abs(np.diff(states[:, 3:9], axis=0)).max() < 0.2  # one 50 ms step turns the hand little
+    state = env.robot_state()
+    np.testing.assert_allclose(state[3:9], env.eef_mat_world()[:, :2].T.ravel(), atol=1e-6)
+    assert gripper_opening(state) == pytest.approx(env.gripper_opening(), abs=1e-6)
+    env.close()
 
 
 def test_unknown_task_lists_the_known_ones():

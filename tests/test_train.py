@@ -13,7 +13,7 @@ import pamae.train as train
 from pamae.config import load_config
 from pamae.data.dataset import DemoData, PairDataset
 from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
-from pamae.models.config import MethodConfig
+from pamae.models.config import STATE_DIM, MethodConfig
 from pamae.models.context import LiveContext, compute_contexts
 from pamae.models.objective import finetune_loss, pretrain_loss
 from pamae.models.policy import load_policy
@@ -84,7 +84,7 @@ def test_pretrain_outputs(world):
 def observation():
     rng = np.random.default_rng(0)
     images = rng.integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
-    state = rng.normal(size=9)
+    state = rng.normal(size=STATE_DIM)
     return {
         "agentview": images[0],
         "wrist": images[1],

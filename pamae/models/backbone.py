@@ -60,7 +60,7 @@ class Backbone(nn.Module):
         self.state_tokens = variant == "pi05"
         n_tokens = NUM_CAMERAS * cfg.image_grid**2 + cfg.max_tokens
         if self.state_tokens:
-            # one embedding table for the 256 bins, shared by the 9 dims (the slot embedding tells them apart)
+            # one table for the 256 bins, shared by the state dims (the slot embedding tells them apart)
             self.bin_embed = nn.Embedding(cfg.state_bins, d)
             n_tokens += STATE_DIM
         self.slot_embed = nn.Parameter(torch.randn(n_tokens, d) * 0.02)
@@ -74,7 +74,7 @@ class Backbone(nn.Module):
     def forward(
         self, images: torch.Tensor, tokens: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, 2, S, S, 3) uint8, tokens (B, max_tokens) long, state (B, 9) normalized.
+        """images (B, 2, S, S, 3) uint8, tokens (B, max_tokens) long, state (B, STATE_DIM) normalized.
 
         Returns h_t (B, L, d) and its mask (B, L), True where a token is real (not padding).
         """

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass, fields
 
 BACKBONES = ("pi0", "pi05")
 KINDS = ("dense", "labeled", "progress", "pamae")
-STATE_DIM = 9
+STATE_DIM = 11
 ACTION_DIM = 7
 NUM_PHASES = 3
 

@@ -16,9 +16,9 @@ GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m); pa
 
 
 def gripper_opening(state: np.ndarray) -> float:
-    """g_t = clip((q1 - q2) / 0.08, 0, 1) from the state's two finger joints (state[7:9])."""
-    state = np.asarray(state, dtype=np.float64)
-    return float(np.clip((state[7] - state[8]) / GRIPPER_FULL_OPEN, 0.0, 1.0))
+    """g_t = clip((q1 - q2) / 0.08, 0, 1) from the state's two finger joints (its last two)."""
+    q1, q2 = np.asarray(state, dtype=np.float64)[-2:]
+    return float(np.clip((q1 - q2) / GRIPPER_FULL_OPEN, 0.0, 1.0))
 
 
 def length_t95(lengths: np.ndarray) -> float:

@@ -6,7 +6,7 @@
 
 obs: dict with
     "agentview", "wrist": uint8 (S, S, 3) upright RGB images, S = the training image size
-    "state": (9,) float, robot state s_t as stored (eef pos, eef quat xyzw, two finger joints)
+    "state": (11,) float, robot state s_t as stored (eef pos, eef rotation 6-D, two finger joints)
     "instruction": str
 history: dict describing the executed trajectory, from which phi_t is computed online:
     "t": int, the index of the current frame in the episode (0 at the first call)

@@ -34,7 +34,6 @@ from pamae.sim import panda_osc_config  # first: robosuite's settings must prece
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.transform_utils import mat2quat
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
@@ -220,10 +219,16 @@ class PamaeTask(ManipulationEnv):
         return np.array(self.sim.data.site_xmat[self.robots[0].eef_site_id["right"]]).reshape(3, 3)
 
     def robot_state(self) -> np.ndarray:
-        """Proprioceptive state s_t: eef pos (3), eef quat xyzw (4), finger qpos (2)."""
-        quat = mat2quat(self.eef_mat_world())
+        """Proprioceptive state s_t: eef pos (3), eef rotation (6), finger qpos (2).
+
+        The rotation is the first two columns of the eef rotation matrix, which is continuous
+        in the pose. A quaternion is not: q and -q are the same hand, and with the hand
+        pointing down its sign flipped between neighbouring frames in about 6% of the
+        Drawer-Cycle demo frames, a jump of two units in a state the policies read.
+        """
+        rotation = self.eef_mat_world()[:, :2].T.ravel()  # column 0, then column 1
         fingers = self.sim.data.qpos[self._finger_qpos_idx]
-        return np.concatenate([self.eef_pos_world(), quat, fingers]).astype(np.float32)
+        return np.concatenate([self.eef_pos_world(), rotation, fingers]).astype(np.float32)
 
     def is_grasping(self, obj) -> bool:
         return bool(self._check_grasp(gripper=self.robots[0].gripper, object_geoms=obj))
