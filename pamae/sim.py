@@ -2,7 +2,7 @@
 
 robosuite reads its macros and builds its logger at import time, so the settings must be in
 place before the first import: EGL rendering unless the user chose another backend, images
-in OpenCV convention (upright), a 4 ms physics step, and none of the import-time advice about
+in OpenCV convention (upright), a 5 ms physics step, and none of the import-time advice about
 private macro files or optional robot packages that we do not use.
 """
 

@@ -12,13 +12,21 @@ from __future__ import annotations
 import numpy as np
 
 PHI_DIM = 4
-GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m); pamae.tasks.base
+GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
+
+
+def finger_opening(q1: float, q2: float) -> float:
+    """g_t = clip((q1 - q2) / 0.08, 0, 1): 1 fully open, 0 closed (paper Sec. III-C).
+
+    The one definition: the env (from its joints) and the policy (from the state) both use it.
+    """
+    return float(np.clip((float(q1) - float(q2)) / GRIPPER_FULL_OPEN, 0.0, 1.0))
 
 
 def gripper_opening(state: np.ndarray) -> float:
-    """g_t = clip((q1 - q2) / 0.08, 0, 1) from the state's two finger joints (its last two)."""
+    """g_t from the state's two finger joints (its last two)."""
     q1, q2 = np.asarray(state, dtype=np.float64)[-2:]
-    return float(np.clip((q1 - q2) / GRIPPER_FULL_OPEN, 0.0, 1.0))
+    return finger_opening(q1, q2)
 
 
 def length_t95(lengths: np.ndarray) -> float:

@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pamae.models.phase import finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
 
 # isort: split
@@ -36,7 +37,6 @@ from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
-GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
@@ -208,9 +208,8 @@ class PamaeTask(ManipulationEnv):
         return str(self._ep_meta["instruction"])
 
     def gripper_opening(self) -> float:
-        """g_t = clip((q1 - q2) / 0.08, 0, 1): 1 fully open, 0 closed (paper Sec. III-C)."""
-        q1, q2 = self.sim.data.qpos[self._finger_qpos_idx]
-        return float(np.clip((q1 - q2) / GRIPPER_FULL_OPEN, 0.0, 1.0))
+        """g_t from the finger joints (`pamae.models.phase.finger_opening`)."""
+        return finger_opening(*self.sim.data.qpos[self._finger_qpos_idx])
 
     def eef_pos_world(self) -> np.ndarray:
         return np.array(self.sim.data.site_xpos[self.robots[0].eef_site_id["right"]])
