@@ -93,30 +93,6 @@ def test_not_successful_while_held(env: CupUpright) -> None:
     assert not env._check_success()
 
 
-def test_seed_determinism(env: CupUpright) -> None:
-    expert = CupUprightExpert(env)
-
-    def first_actions(seed: int) -> tuple[np.ndarray, dict, np.ndarray]:
-        env.reset_episode(seed)
-        expert.reset()
-        state = np.array(env.sim.get_state().flatten())
-        meta = dict(env.get_ep_meta())
-        actions = []
-        for _ in range(30):
-            actions.append(expert.act())
-            env.step(actions[-1])
-        return state, meta, np.array(actions)
-
-    state_a, meta_a, actions_a = first_actions(7)
-    state_b, meta_b, actions_b = first_actions(7)
-    state_c, meta_c, _ = first_actions(8)
-    np.testing.assert_array_equal(state_a, state_b)
-    np.testing.assert_array_equal(actions_a, actions_b)
-    assert meta_a == meta_b
-    assert meta_a != meta_c
-    assert np.abs(state_a - state_c).max() > 1e-3
-
-
 def test_replay_from_recorded_model_and_state(env: CupUpright) -> None:
     expert = CupUprightExpert(env)
     record = run_expert_episode(env, expert, seed=11, max_steps=60)

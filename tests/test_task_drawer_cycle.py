@@ -88,29 +88,6 @@ def test_success_requires_cube_released(env: DrawerCycle, monkeypatch: pytest.Mo
     assert not env.is_grasping(env.cube) and env._check_success()
 
 
-def test_seeding_is_deterministic(env: DrawerCycle) -> None:
-    expert = DrawerCycleExpert(env)
-
-    def first_steps(seed: int) -> tuple[np.ndarray, dict, np.ndarray]:
-        env.reset_episode(seed)
-        expert.reset()
-        state, meta = env.sim.get_state().flatten().copy(), env.get_ep_meta()
-        actions = []
-        for _ in range(30):
-            actions.append(expert.act())
-            env.step(actions[-1])
-        return state, meta, np.array(actions)
-
-    state_a, meta_a, actions_a = first_steps(7)
-    state_b, meta_b, actions_b = first_steps(7)
-    state_c, meta_c, _ = first_steps(8)
-    assert np.array_equal(state_a, state_b) and meta_a == meta_b
-    assert np.array_equal(actions_a, actions_b)
-    assert meta_a != meta_c and not np.allclose(state_a, state_c)
-    cube_a, cube_c = np.array(meta_a["cube_xy"]), np.array(meta_c["cube_xy"])
-    assert np.linalg.norm(cube_a - cube_c) > 1e-3
-
-
 def test_replay_from_model_file_is_exact(env: DrawerCycle) -> None:
     record = run_expert_episode(env, DrawerCycleExpert(env), seed=5, max_steps=60)
     assert record.length == 60

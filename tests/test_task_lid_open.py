@@ -97,31 +97,6 @@ def test_lid_rests_open_and_falls_shut(env: LidOpen) -> None:
     assert env.lid_angle() < LID_CLOSED_MAX_ANGLE
 
 
-def test_seed_determines_episode(env: LidOpen) -> None:
-    expert = LidOpenExpert(env)
-
-    def start(seed: int) -> tuple[np.ndarray, dict, np.ndarray]:
-        env.reset_episode(seed)
-        expert.reset()
-        state = np.array(env.sim.get_state().flatten())
-        meta = env.get_ep_meta()
-        actions = []
-        for _ in range(30):
-            action = expert.act()
-            actions.append(action)
-            env.step(action)
-        return state, meta, np.array(actions)
-
-    state_a, meta_a, actions_a = start(7)
-    state_b, meta_b, actions_b = start(7)
-    state_c, meta_c, _ = start(8)
-    np.testing.assert_array_equal(state_a, state_b)
-    np.testing.assert_array_equal(actions_a, actions_b)
-    assert meta_a == meta_b
-    assert meta_a != meta_c
-    assert np.abs(state_a - state_c).max() > 1e-3  # the cube starts elsewhere
-
-
 def test_replay_from_record_is_exact(env: LidOpen) -> None:
     record = run_expert_episode(env, LidOpenExpert(env), seed=3, max_steps=60)
     final_state = np.array(env.sim.get_state().flatten())

@@ -55,6 +55,33 @@ def test_robot_state_is_continuous_along_an_expert_episode():
     env.close()
 
 
+def _first_steps(env, expert, seed: int, steps: int = 30) -> tuple[np.ndarray, dict, np.ndarray]:
+    """The initial MuJoCo state, the episode's meta, and the expert's first actions."""
+    env.reset_episode(seed)
+    expert.reset()
+    state, meta = np.array(env.sim.get_state().flatten()), dict(env.get_ep_meta())
+    actions = []
+    for _ in range(steps):
+        actions.append(expert.act())
+        env.step(actions[-1])
+    return state, meta, np.array(actions)
+
+
+@pytest.mark.parametrize("task_id", pamae.tasks.TASK_IDS)
+def test_an_episode_is_a_pure_function_of_its_seed(task_id):
+    env = pamae.tasks.make_env(task_id)
+    expert = pamae.tasks.get_task(task_id).expert_cls(env)
+    state_a, meta_a, actions_a = _first_steps(env, expert, 7)
+    state_b, meta_b, actions_b = _first_steps(env, expert, 7)
+    state_c, meta_c, _ = _first_steps(env, expert, 8)
+    env.close()
+    np.testing.assert_array_equal(state_a, state_b)
+    np.testing.assert_array_equal(actions_a, actions_b)
+    assert meta_a == meta_b
+    assert meta_a != meta_c
+    assert np.abs(state_a - state_c).max() > 1e-3  # another seed starts the objects elsewhere
+
+
 def test_unknown_task_lists_the_known_ones():
     with pytest.raises(ValueError, match="unknown task 'dishes'; known tasks: cup_upright, drawer_cycle"):
         pamae.tasks.get_task("dishes")

@@ -90,27 +90,6 @@ def test_held_block_is_not_success(env: ShelfInsert) -> None:
     assert not env._check_success()
 
 
-def test_seeding_is_deterministic(env: ShelfInsert) -> None:
-    def first_actions(seed: int) -> tuple[np.ndarray, dict, np.ndarray]:
-        env.reset_episode(seed)
-        state, meta = np.array(env.sim.get_state().flatten()), env.get_ep_meta()
-        expert = ShelfInsertExpert(env)
-        actions = []
-        for _ in range(30):
-            actions.append(expert.act())
-            env.step(actions[-1])
-        return state, meta, np.array(actions)
-
-    state_a, meta_a, actions_a = first_actions(7)
-    state_b, meta_b, actions_b = first_actions(7)
-    state_c, meta_c, _ = first_actions(8)
-    np.testing.assert_array_equal(state_a, state_b)
-    assert meta_a == meta_b
-    np.testing.assert_array_equal(actions_a, actions_b)
-    assert meta_a != meta_c
-    assert not np.allclose(state_a, state_c)
-
-
 def test_replay_from_record_is_exact(env: ShelfInsert) -> None:
     record = run_expert_episode(env, ShelfInsertExpert(env), seed=5, max_steps=60)
     final = np.array(env.sim.get_state().flatten())

@@ -137,27 +137,6 @@ def test_objects_rest_still(env: TableCleaning) -> None:
     assert np.max(np.linalg.norm(after - before, axis=1)) < 0.002
 
 
-def test_seed_determinism(env: TableCleaning) -> None:
-    def first_actions(seed: int) -> tuple[np.ndarray, dict, np.ndarray]:
-        env.reset_episode(seed)
-        state, meta = env.sim.get_state().flatten().copy(), env.get_ep_meta()
-        expert = TableCleaningExpert(env)
-        actions = []
-        for _ in range(30):
-            actions.append(expert.act())
-            env.step(actions[-1])
-        return state, meta, np.array(actions)
-
-    state_a, meta_a, actions_a = first_actions(7)
-    state_b, meta_b, actions_b = first_actions(7)
-    np.testing.assert_array_equal(state_a, state_b)
-    assert meta_a == meta_b
-    np.testing.assert_array_equal(actions_a, actions_b)
-    state_c, meta_c, _ = first_actions(8)
-    assert meta_c != meta_a
-    assert not np.allclose(state_c, state_a)
-
-
 def test_replay_from_record(env: TableCleaning) -> None:
     record = run_expert_episode(env, TableCleaningExpert(env), seed=11, max_steps=60)
     final = np.array(env.sim.get_state().flatten())
