@@ -29,7 +29,8 @@ def code(*paths):
     return [str(REPO / "pamae" / p) for p in paths]
 
 
-TASK_CODE = ["sim.py", "tasks/__init__.py", "tasks/registry.py", "tasks/base.py", "tasks/expert.py"]
+# models/phase.py: the env's gripper opening g_t (finger_opening) is defined there
+TASK_CODE = ["sim.py", "tasks/__init__.py", "tasks/registry.py", "tasks/base.py", "tasks/expert.py", "models/phase.py"]
 
 
 def task_code(*extra):
@@ -38,8 +39,11 @@ def task_code(*extra):
 
 
 MODEL_CODE = [f"models/{p.name}" for p in sorted((REPO / "pamae" / "models").glob("*.py"))]
-TRAIN_CODE = code("train.py", "config.py", "data/dataset.py", "data/tokenizer.py", *MODEL_CODE)
-EVAL_CODE = code("eval.py", "data/labels.py", *MODEL_CODE, *TASK_CODE)
+# models/policy.py is the inference API: evaluation runs it, training does not
+TRAIN_CODE = code(
+    "train.py", "config.py", "data/dataset.py", "data/tokenizer.py", *(p for p in MODEL_CODE if p != "models/policy.py")
+)
+EVAL_CODE = code("eval.py", "data/labels.py", *dict.fromkeys([*MODEL_CODE, *TASK_CODE]))
 METHODS = list(config["methods"])
 SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
