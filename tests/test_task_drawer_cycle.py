@@ -88,6 +88,15 @@ def test_success_requires_cube_released(env: DrawerCycle, monkeypatch: pytest.Mo
     assert not env.is_grasping(env.cube) and env._check_success()
 
 
+def test_another_seed_moves_the_cube(env: DrawerCycle) -> None:
+    """Seed determinism itself is tested for every task in test_task_registry.py."""
+    env.reset_episode(7)
+    cube_a = np.array(env.get_ep_meta()["cube_xy"])
+    env.reset_episode(8)
+    cube_c = np.array(env.get_ep_meta()["cube_xy"])
+    assert np.linalg.norm(cube_a - cube_c) > 1e-3
+
+
 def test_replay_from_model_file_is_exact(env: DrawerCycle) -> None:
     record = run_expert_episode(env, DrawerCycleExpert(env), seed=5, max_steps=60)
     assert record.length == 60
