@@ -68,7 +68,9 @@ scales:
       image_channels: [32, 64, 64]
       image_grid: 3
     train:
-      pretrain: {steps: 6000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
+      # 24000 pretraining steps (~13 epochs of the 5 tasks' frames): at 6000 pi0 solved 3 of 50
+      # seed-0 trials, at 12000 7 of 50 (README); the policies failed even on demo start states
+      pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
       finetune: {steps: 1200, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
       weight_decay: 0.01
       grad_clip: 1.0
