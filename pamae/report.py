@@ -178,20 +178,21 @@ def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float,
     return [(text, paired_difference(episodes, a, b)) for text, a, b in pairs]
 
 
-def largest_drop_row(drops: dict[str, float]) -> str:
-    """The claim that -R hurts most: supported only if -R alone has the lowest average."""
-    low = min(drops.values())
-    lowest = [name for name, value in drops.items() if value == low]
-    if lowest == ["-R"]:
-        answer = "supported"
-    elif "-R" in lowest:
-        answer = f"not supported ({', '.join(lowest)} tie)"
-    else:
-        answer = "not supported"
+def largest_drop(episodes: pd.DataFrame) -> tuple[str, tuple[float, float, float, int] | None]:
+    """The claim that -R hurts most, tested like the others: the paired difference between the
+    other ablation with the lowest average and -R (a 1-point gap in the averages is no finding)."""
+    ablations = {name: m for m, name in TABLE2_COLUMNS.items() if name in ("-S1", "-P")}
+    averages = {
+        name: per_seed_average(episodes, m).mean()
+        for name, m in ablations.items()
+        if (episodes["method"] == m).any()
+    }
+    if not averages:
+        return "-R is the largest drop among the ablations", None
+    runner_up = min(averages, key=averages.get)
     return (
-        f"| -R is the largest drop among the ablations | lowest Avg.: {', '.join(lowest)} ({low:.1f}%) | - | "
-        + answer
-        + " |"
+        f"-R is the largest drop among the ablations ({runner_up}, the next lowest, minus -R)",
+        paired_difference(episodes, ablations[runner_up], "pamae_pi0_no_route"),
     )
 
 
@@ -251,18 +252,13 @@ def comparison_markdown(
         "| Claim | Difference (pts) | 95% CI | Verdict |",
         "|---|---|---|---|",
     ]
-    for text, result in claims(episodes):
+    for text, result in [*claims(episodes), largest_drop(episodes)]:
         numbers = (
             ("-", "-")
             if result is None
             else (f"{100 * result[0]:+.1f}", f"{100 * result[1]:+.1f} to {100 * result[2]:+.1f}")
         )
         lines.append(f"| {text} | {numbers[0]} | {numbers[1]} | {verdict(result)} |")
-    drops = {
-        c: ours2.loc[ours2["Task"] == "Avg.", c].item() for c in ("-S1", "-R", "-P") if c in ours2.columns
-    }
-    if drops:
-        lines.append(largest_drop_row(drops))
     lines += [
         "",
         "## Routing (paper: PAMAE(pi0) run length 8 chunks, PCP 89.0%)",

@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from pamae.config import REPO_ROOT
-from pamae.report import TABLE1_ROWS, TABLE2_COLUMNS, TASK_COLUMNS, largest_drop_row, run, verdict
+from pamae.report import TABLE1_ROWS, TABLE2_COLUMNS, TASK_COLUMNS, largest_drop, run, verdict
 
 METHODS = sorted(set(TABLE1_ROWS) | set(TABLE2_COLUMNS))
 
@@ -93,14 +93,33 @@ def test_routing_and_comparison(report_dir):
     assert routing.loc["pamae_pi0", "PCP"] == 100.0
     text = (report_dir / "comparison.md").read_text()
     assert "| PAMAE(pi0) beats its backbone pi0 | +30.0 |" in text
-    assert "-R is the largest drop among the ablations | lowest Avg.: -R (30.0%) | - | supported" in text
+    # -R 30% against -S1 and -P at 50%, the same in both seeds: the right direction, but 2 seeds
+    assert (
+        "| -R is the largest drop among the ablations (-S1, the next lowest, minus -R) | +20.0 | "
+        "+20.0 to +20.0 | same direction, untested: 2 training seeds" in text
+    )
     assert "| pi0 | 50.0 / 77.0 |" in text  # ours / the paper's
 
 
-def test_largest_drop_needs_a_unique_lowest_ablation():
-    assert largest_drop_row({"-S1": 40.0, "-R": 30.0, "-P": 35.0}).endswith("| supported |")
-    assert largest_drop_row({"-S1": 30.0, "-R": 30.0, "-P": 35.0}).endswith("not supported (-S1, -R tie) |")
-    assert "lowest Avg.: -P (20.0%)" in largest_drop_row({"-S1": 40.0, "-R": 30.0, "-P": 20.0})
+def ablation_episodes(s1: float, route: float, phase: float) -> pd.DataFrame:
+    rates = {"pamae_pi0_no_s1": s1, "pamae_pi0_no_route": route, "pamae_pi0_no_phase": phase}
+    return synthetic_episodes(rates, seeds=(0, 1, 2))
+
+
+def test_largest_drop_is_a_paired_test_against_the_next_lowest_ablation():
+    text, result = largest_drop(ablation_episodes(s1=0.4, route=0.3, phase=0.6))
+    assert "(-S1, the next lowest, minus -R)" in text
+    assert result[0] == pytest.approx(0.1) and result[3] == 3
+    assert verdict(result).startswith("supported")
+    _, tie = largest_drop(ablation_episodes(s1=0.3, route=0.3, phase=0.6))
+    assert tie[0] == 0.0 and verdict(tie).startswith("not supported")
+    text, lower = largest_drop(ablation_episodes(s1=0.4, route=0.3, phase=0.2))
+    assert "(-P, the next lowest" in text and verdict(lower).startswith("not supported")
+
+
+def test_largest_drop_without_the_ablations_is_not_measured():
+    _, result = largest_drop(synthetic_episodes({"pi0": 0.5}))
+    assert verdict(result).startswith("not measured")
 
 
 def test_verdicts():
