@@ -181,18 +181,18 @@ def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float,
 def largest_drop(episodes: pd.DataFrame) -> tuple[str, tuple[float, float, float, int] | None]:
     """The claim that -R hurts most, tested like the others: the paired difference between the
     other ablation with the lowest average and -R (a 1-point gap in the averages is no finding)."""
-    ablations = {name: m for m, name in TABLE2_COLUMNS.items() if name in ("-S1", "-P")}
+    method_of = {name: method for method, name in TABLE2_COLUMNS.items()}
     averages = {
-        name: per_seed_average(episodes, m).mean()
-        for name, m in ablations.items()
-        if (episodes["method"] == m).any()
+        name: per_seed_average(episodes, method_of[name]).mean()
+        for name in ("-S1", "-P")
+        if (episodes["method"] == method_of[name]).any()
     }
     if not averages:
         return "-R is the largest drop among the ablations", None
     runner_up = min(averages, key=averages.get)
     return (
         f"-R is the largest drop among the ablations ({runner_up}, the next lowest, minus -R)",
-        paired_difference(episodes, ablations[runner_up], "pamae_pi0_no_route"),
+        paired_difference(episodes, method_of[runner_up], method_of["-R"]),
     )
 
 
