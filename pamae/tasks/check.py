@@ -1,5 +1,6 @@
 """Measure a scripted expert: success rate over consecutive seeds, lengths, MuJoCo warnings.
 
+Usage:
     pamae check-expert --task drawer_cycle --seeds 100 [--start 0]
     pamae check-expert --task all --seeds 100        # every task, one line each
 """
