@@ -53,6 +53,9 @@ PAMAE_METHODS = ("pamae_pi0", "pamae_pi05", "pamae_pi0_no_s1", "pamae_pi0_no_rou
 BOOTSTRAP_SEED = 0
 # with 2 seeds a seed-level bootstrap interval is only the span of the two values
 MIN_SEEDS_FOR_VERDICT = 3
+# success averages are sums of k/n fractions, whose float noise (~1e-17) must not decide a
+# verdict: a tie computed in one row order can come out as +3e-17 ("same direction") in another
+DIFFERENCE_DECIMALS = 12
 
 
 def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -142,9 +145,10 @@ def paired_difference(
     seeds = a.index.intersection(b.index)
     if len(seeds) == 0:
         return None
-    diff = (a[seeds] - b[seeds]).to_numpy()
+    diff = (a[seeds] - b[seeds]).to_numpy().round(DIFFERENCE_DECIMALS)
     low, high = bootstrap_mean_interval(diff, seed=BOOTSTRAP_SEED)
-    return float(diff.mean()), low, high, len(seeds)
+    mean, low, high = (round(float(x), DIFFERENCE_DECIMALS) for x in (diff.mean(), low, high))
+    return mean, low, high, len(seeds)
 
 
 def verdict(result: tuple[float, float, float, int] | None) -> str:

@@ -6,7 +6,16 @@ import pandas as pd
 import pytest
 
 from pamae.config import REPO_ROOT
-from pamae.report import TABLE1_ROWS, TABLE2_COLUMNS, TASK_COLUMNS, largest_drop, run, verdict
+from pamae.report import (
+    TABLE1_ROWS,
+    TABLE2_COLUMNS,
+    TASK_COLUMNS,
+    largest_drop,
+    paired_difference,
+    per_seed_average,
+    run,
+    verdict,
+)
 
 METHODS = sorted(set(TABLE1_ROWS) | set(TABLE2_COLUMNS))
 
@@ -134,3 +143,18 @@ def test_two_seeds_never_support_a_claim():
         "same direction, untested: 2 training seeds (the bootstrap needs at least 3)"
     )
     assert verdict((-0.1, -0.2, -0.05, 2)).startswith("not supported")
+
+
+def test_float_noise_in_the_averages_decides_no_verdict():
+    """1/10 + 2/10 and 3/10 tie exactly but not in floats: the tie must stay a tie."""
+    episodes = synthetic_episodes({"pamae_pi0": 0.0, "pi0": 0.0})
+    first, second = list(TASK_COLUMNS)[:2]
+    wins = {("pamae_pi0", first): 1, ("pamae_pi0", second): 2, ("pi0", first): 3}
+    for (method, task), count in wins.items():
+        cell = (episodes["method"] == method) & (episodes["task"] == task)
+        episodes.loc[cell, "success"] = episodes.loc[cell, "trial"] < count
+    raw = per_seed_average(episodes, "pamae_pi0") - per_seed_average(episodes, "pi0")
+    assert (raw != 0).all()  # the float noise is really there
+    result = paired_difference(episodes, "pamae_pi0", "pi0")
+    assert result == (0.0, 0.0, 0.0, 2)
+    assert verdict(result).startswith("not supported")
