@@ -145,7 +145,7 @@ def paired_difference(
     seeds = a.index.intersection(b.index)
     if len(seeds) == 0:
         return None
-    diff = (a[seeds] - b[seeds]).to_numpy().round(DIFFERENCE_DECIMALS)
+    diff = (a[seeds] - b[seeds]).to_numpy()
     low, high = bootstrap_mean_interval(diff, seed=BOOTSTRAP_SEED)
     mean, low, high = (round(float(x), DIFFERENCE_DECIMALS) for x in (diff.mean(), low, high))
     return mean, low, high, len(seeds)
