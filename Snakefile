@@ -25,6 +25,7 @@ include: "workflow/rules/data.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/eval.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/validation.smk"
 
 
 rule data:
@@ -40,5 +41,6 @@ rule all:
         rules.data.input,
         rules.report.output,
         rules.figures.output,
+        rules.validation_report.output,
         "reports/params.csv",
     default_target: True

@@ -29,6 +29,7 @@ scales:
       max_attempts_factor: 3
       image_size: 32
       randomization: 1.0
+      pretrain: {demos_per_task: 2, demo_seed_start: 500000, randomization: 1.0}
     model:
       width: 32
       heads: 2
@@ -45,6 +46,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 10
       log_every: 1
+      validation_episodes: 1
     # seeds: fine-tuning seeds per method; trials: rollouts per (seed, task); execute: E of H;
     # max_steps: episode time limit (null: the task's own horizon)
     eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48}
@@ -58,6 +60,10 @@ scales:
       # at the full ranges the cpu-scale policies succeeded in 0 of 150 rollouts, at 20% pi0
       # averaged 18% with three tasks at 0% (README)
       randomization: 0.1
+      # pretraining reads its own, disjoint and broader split (other seeds, the full task ranges):
+      # pretrained on the fine-tuning demos themselves, fine-tuning had nothing left to learn and
+      # every method stayed the pretrained model (docs/protocol.md)
+      pretrain: {demos_per_task: 60, demo_seed_start: 500000, randomization: 1.0}
     model:
       width: 64
       heads: 4
@@ -71,12 +77,18 @@ scales:
       # 24000 pretraining steps (~13 epochs of the 5 tasks' frames): at 6000 pi0 solved 3 of 50
       # seed-0 trials, at 12000 7 of 50 (README); the policies failed even on demo start states
       pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
-      finetune: {steps: 1200, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
+      # 3000 fine-tuning steps: validation L_fm of pi0 fell 30% from the broad pretraining's and was
+      # still falling (docs/protocol.md)
+      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 500
       log_every: 10
-    eval: {seeds: 2, trials: 10, execute: 8, max_steps: null}
+      validation_episodes: 6
+    # 2 seeds x 20 trials x 5 tasks = 200 matched episodes per comparison: a minimum detectable
+    # difference of about 10 points at a discordant fraction of 0.25 (14 with 10 trials;
+    # docs/protocol.md), the size of the positive control's designed drop
+    eval: {seeds: 2, trials: 20, execute: 8, max_steps: null}
   paper:
     data:
       demos_per_task: 200
@@ -84,6 +96,7 @@ scales:
       max_attempts_factor: 2
       image_size: 256
       randomization: 1.0
+      pretrain: {demos_per_task: 200, demo_seed_start: 500000, randomization: 1.0}
     model:
       width: 256
       heads: 8
@@ -100,6 +113,7 @@ scales:
       grad_clip: 1.0
       checkpoint_every: 5000
       log_every: 50
+      validation_episodes: 20
     eval: {seeds: 5, trials: 20, execute: 8, max_steps: null}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
@@ -110,8 +124,9 @@ model_common:
   state_bins: 256    # pi05: each normalized state dim becomes one of 256 bin tokens
   flow_steps: 10
 
-# Fine-tuning methods (paper Tables I-II). Every method starts from the pretrained dense VLA of
-# its backbone (`pamae train --stage pretrain --method pi0|pi05`) with the backbone frozen.
+# Fine-tuning methods (paper Tables I-II). Every trained method starts from the pretrained dense
+# VLA of its backbone (`pamae train --stage pretrain --method pi0|pi05`, on the pretraining split)
+# with the backbone frozen, and fine-tunes on the fine-tuning demos minus their validation episodes.
 #   kind dense:    the raw policy (pi0 / pi05): the dense action expert keeps training on L_fm.
 #   kind labeled:  dense expert + phase head, L_fm + lambda_phase L_phase on the PAMAE schedule.
 #   kind progress: ProgressVLA-style reimplementation: progress head + latent forward model,
@@ -120,7 +135,9 @@ model_common:
 #                  dense one's parameters; Stage 1 = stage1_fraction of the steps with
 #                  L_fm + lambda_b1 L_lb, then all terms; over the last anneal_fraction of Stage 2
 #                  lambda_phase, lambda_route, lambda_lb fall linearly to anneal_to of their value.
-#                  Priors p^(y): experts {2y, 2y+1} share 1 - prior_eps.
+#                  Priors p^(y): one primary expert per phase, prior_primary on expert 2y,
+#                  prior_secondary on 2y+1, the other M - 2 share the rest (sum < 1).
+#   kind control:  positive control, not trained: `of`'s checkpoint + N(0, action_noise^2) on arm actions.
 # The paper gives M = 6 and k = 3 but no loss weights; the lambdas below are our choice.
 methods:
   pi0: {backbone: pi0, kind: dense}
@@ -145,7 +162,8 @@ methods:
     top_k: 3
     param_ratio: 1.5
     upcycle_noise: 0.01
-    prior_eps: 0.1
+    prior_primary: 0.6
+    prior_secondary: 0.3
     stage1_fraction: 0.2
     anneal_fraction: 0.3
     anneal_to: 0.1
@@ -158,3 +176,5 @@ methods:
   pamae_pi0_no_s1: {<<: *pamae, stage1_fraction: 0.0}     # -S1: the Stage-2 objective from step 0
   pamae_pi0_no_route: {<<: *pamae, lambda_route: 0.0}     # -R: no L_route
   pamae_pi0_no_phase: {<<: *pamae, lambda_phase: 0.0}     # -P: no L_phase
+  # positive control: sigma from a pilot (docs/protocol.md): 0.05 cost 38% of pi0's successes
+  pi0_noisy: {kind: control, of: pi0, action_noise: 0.05}

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "method-summary": ("pamae.summarize", "one method's success per task with Wilson intervals"),
     "figures": ("pamae.figures", "success, expert-usage and training-curve figures"),
     "report": ("pamae.report", "tables, routing analysis and the comparison with the paper"),
+    "validation-report": ("pamae.validation_report", "held-out validation L_fm per method and task"),
 }
 
 # errors a user can fix from the message alone: print it, no traceback

@@ -13,6 +13,8 @@ from typing import Any
 import jsonschema
 import yaml
 
+from pamae.controls import is_control, trained_methods
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_FILE = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"
 DEFAULT_CONFIG = REPO_ROOT / "config.yaml"
@@ -37,6 +39,47 @@ def validate_config(config: dict, source: str = "config") -> None:
     if config["scale"] not in config["scales"]:
         defined = ", ".join(config["scales"])
         raise ConfigError(f"{source}: scale: unknown scale {config['scale']!r}; defined scales: {defined}")
+    trained = trained_methods(config)
+    for name, entry in config["methods"].items():
+        if is_control(config, name) and entry["of"] not in trained:
+            raise ConfigError(
+                f"{source}: methods.{name}.of: {entry['of']!r} is not a trained method of `methods:`;"
+                f" trained methods: {', '.join(trained)}"
+            )
+    for scale in config["scales"]:
+        check_seed_ranges(config, scale, source)
+
+
+def seed_ranges(config: dict, scale: str) -> dict[str, range]:
+    """The env seeds each split of a scale can draw: demos (with their spare attempts), the
+    pretraining split's, and the evaluation trials of every training seed."""
+    settings = config["scales"][scale]
+    data, factor = settings["data"], settings["data"]["max_attempts_factor"]
+
+    def demos(block: dict) -> range:
+        return range(
+            block["demo_seed_start"], block["demo_seed_start"] + int(block["demos_per_task"] * factor)
+        )
+
+    trials, seeds = settings["eval"]["trials"], settings["eval"]["seeds"]
+    first = config["eval_seed_start"] + config["seed"] * trials
+    ranges = {f"scales.{scale}.data": demos(data), "eval_seed_start": range(first, first + seeds * trials)}
+    if "pretrain" in data:
+        ranges[f"scales.{scale}.data.pretrain"] = demos(data["pretrain"])
+    return ranges
+
+
+def check_seed_ranges(config: dict, scale: str, source: str) -> None:
+    """Demos, pretraining demos and evaluation trials must come from disjoint env seeds: a trial
+    state that is also a demo would measure memorization, not the policy."""
+    ranges = list(seed_ranges(config, scale).items())
+    for i, (name_a, a) in enumerate(ranges):
+        for name_b, b in ranges[i + 1 :]:
+            if a.start < b.stop and b.start < a.stop:
+                raise ConfigError(
+                    f"{source}: {name_a} (env seeds {a.start}..{a.stop - 1}) and {name_b} "
+                    f"(env seeds {b.start}..{b.stop - 1}) overlap; their seeds must be disjoint"
+                )
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, scale: str | None = None) -> dict:

@@ -7,8 +7,13 @@ camera images are rendered only at re-plan steps and only for a policy that need
 episode ends at success or at the task's time limit. A simulator failure ends that episode as
 a failure with its reason recorded; it does not stop the job.
 
+A positive control (pamae.controls) runs a trained policy with --action-noise SIGMA: N(0, SIGMA^2)
+on the arm dims of every executed action, from a generator of its own seeded by the env seed.
+--force-experts pins a PAMAE policy's routing to the given experts (an ablation of the router).
+
 Outputs (Parquet, written atomically):
-    --out          one row per episode: task, seed, trial, env_seed, success, steps, failure
+    --out          one row per episode: task, seed, trial, env_seed, success, steps, failure,
+                   action_noise (SIGMA), forced_experts ("2,3,0"; "" when routing is free)
     --routing-out  one row per chunk: episode keys, chunk index, start step, router weights
                    averaged over flow steps, dominant expert, g_t, eef position and the
                    post-hoc phase label at the chunk's first step (same labeler as training)
@@ -34,6 +39,7 @@ from tqdm import tqdm
 # default (a thread per core) then only oversubscribes the cores. Set LP_NUM_THREADS to override.
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
+from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import phase_labels  # noqa: E402
 from pamae.data.store import atomic_file  # noqa: E402
 from pamae.tasks import add_randomization_argument, get_task, make_env  # noqa: E402
@@ -70,12 +76,18 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
 
 
 def run_episode(
-    env: PamaeTask, policy: ChunkPolicy, env_seed: int, execute: int, max_steps: int
+    env: PamaeTask,
+    policy: ChunkPolicy,
+    env_seed: int,
+    execute: int,
+    max_steps: int,
+    action_noise: float = 0.0,
 ) -> EpisodeLog:
-    """One closed-loop episode with chunked execution and re-planning."""
+    """One closed-loop episode with chunked execution and re-planning (optionally noisy actions)."""
     log = EpisodeLog()
     env.reset_episode(env_seed)
     policy.reset(seed=env_seed)
+    noise = ActionNoise(action_noise, env_seed)
     prev_action: np.ndarray | None = None
     prev_gripper: float | None = None
     try:
@@ -90,11 +102,12 @@ def run_episode(
             actions, routing = policy.predict_chunk(observe(env, policy), history)
             log.chunks.append({"start_step": log.steps, "routing": routing})
             for action in np.asarray(actions)[:execute]:
+                action = noise(np.asarray(action, dtype=np.float64))
                 log.gripper.append(env.gripper_opening())
                 log.eef_pos.append(env.eef_pos_world())
                 prev_gripper = log.gripper[-1]
-                env.step(np.asarray(action, dtype=np.float64))
-                prev_action = np.asarray(action, dtype=np.float32)
+                env.step(action)
+                prev_action = action.astype(np.float32)  # a_{t-1} as executed, noise included
                 log.steps += 1
                 if env._check_success():
                     log.success = True
@@ -147,6 +160,7 @@ def evaluate(
     show_progress: bool = True,
     max_steps: int | None = None,
     randomization: float = 1.0,
+    action_noise: float = 0.0,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Episode table and per-chunk routing table for `trials` rollouts (time limit: the task's)."""
     spec = get_task(task_id)
@@ -154,6 +168,8 @@ def evaluate(
         raise ValueError(f"--trials must be positive, got {trials}")
     if execute <= 0:
         raise ValueError(f"--execute must be positive, got {execute}")
+    if not action_noise >= 0:
+        raise ValueError(f"--action-noise must be >= 0, got {action_noise}")
     size = int(getattr(policy, "image_size", 84))
     env = make_env(
         task_id, has_offscreen_renderer=policy.needs_images, camera_size=size, randomization=randomization
@@ -162,9 +178,17 @@ def evaluate(
     episodes, chunks = [], []
     for trial in tqdm(range(trials), desc=f"eval {task_id} seed {seed}", disable=not show_progress):
         env_seed = eval_seed_start + seed * trials + trial
-        log = run_episode(env, policy, env_seed, execute, max_steps)
+        log = run_episode(env, policy, env_seed, execute, max_steps, action_noise)
         keys = {"task": task_id, "seed": seed, "trial": trial, "env_seed": env_seed}
-        episodes.append({**keys, "success": log.success, "steps": log.steps, "failure": log.failure})
+        episodes.append(
+            {
+                **keys,
+                "success": log.success,
+                "steps": log.steps,
+                "failure": log.failure,
+                "action_noise": float(action_noise),
+            }
+        )
         chunks.extend(chunk_rows(log, keys, thresholds))
     env.close()
     return pd.DataFrame(episodes), pd.DataFrame(chunks)
@@ -173,6 +197,19 @@ def evaluate(
 def write_parquet(frame: pd.DataFrame, out: Path) -> None:
     with atomic_file(out, overwrite=True) as tmp:
         pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
+
+
+def expert_ids(text: str) -> list[int]:
+    """--force-experts "2,3,0" -> [2, 3, 0]."""
+    try:
+        ids = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated expert ids like 2,3,0, got {text!r}"
+        ) from None
+    if any(i < 0 for i in ids):
+        raise argparse.ArgumentTypeError(f"expert ids must be >= 0, got {text!r}")
+    return ids
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -190,6 +227,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
     )
     add_randomization_argument(parser)
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="std of Gaussian noise on the arm dims of every executed action (positive control; default 0)",
+    )
+    parser.add_argument(
+        "--force-experts",
+        type=expert_ids,
+        default=None,
+        metavar="IDS",
+        help="comma-separated expert ids a PAMAE policy must use, e.g. 2,3,0 (default: its router's choice)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
@@ -203,7 +254,7 @@ def run(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     if not args.policy.is_file():
         raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
-    policy = load_policy(args.policy)
+    policy = load_policy(args.policy, force_experts=args.force_experts)
     thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
     episodes, chunks = evaluate(
         policy,
@@ -215,8 +266,10 @@ def run(args: argparse.Namespace) -> None:
         thresholds,
         max_steps=args.max_steps,
         randomization=args.randomization,
+        action_noise=args.action_noise,
     )
     episodes.insert(0, "method", args.method)
+    episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))
     if len(chunks):
         chunks.insert(0, "method", args.method)
     write_parquet(chunks, args.routing_out)

@@ -6,14 +6,21 @@ files that `pamae eval` wrote; the paper's own numbers are read from reports/pap
     table1.csv       Method x task success (%) + Avg., as the paper's Table I
     table2.csv       task x ablation success (%) + Avg., as the paper's Table II
     success.csv      long form: successes, trials, rate, Wilson 95% interval per (method, task)
-    averages.csv     per-method average over tasks with a seed-level bootstrap 95% interval
-    routing.csv      mean dominant-expert run length (chunks) and PCP per PAMAE variant
-    comparison.md    ours beside the paper's, and a verdict on each of the paper's claims
+    averages.csv     per-method average over tasks with an episode-level bootstrap 95% interval
+                     stratified by (task, seed): it covers trial sampling, not training seeds
+    claims.csv       each of the paper's claims (and a positive control) as a paired comparison
+                     per matched episode: difference, bootstrap interval, exact McNemar p, the
+                     minimum detectable difference of the budget and a verdict
+    routing.csv      dominant-expert run length (chunks), PCP, pair PCP and NMI per PAMAE variant,
+                     beside the run length and PCP of a router that follows the phase labels
+    comparison.md    ours beside the paper's, and the verdicts
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +28,15 @@ import pandas as pd
 
 from pamae.data.store import atomic_file
 from pamae.metrics import (
-    bootstrap_mean_interval,
+    mcnemar_exact,
     mean_run_length,
+    minimum_detectable_difference,
+    normalized_mutual_information,
+    oracle_pcp,
+    oracle_run_length,
     phase_conditioned_dominance_purity,
+    stratified_bootstrap,
+    task_average,
     wilson_interval,
 )
 
@@ -50,12 +63,66 @@ TABLE2_COLUMNS = {
     "pamae_pi0": "Full",
 }
 PAMAE_METHODS = ("pamae_pi0", "pamae_pi05", "pamae_pi0_no_s1", "pamae_pi0_no_route", "pamae_pi0_no_phase")
+EPISODE_KEYS = ["task", "seed", "trial"]  # trial states and flow noise are shared across methods
 BOOTSTRAP_SEED = 0
-# with 2 seeds a seed-level bootstrap interval is only the span of the two values
-MIN_SEEDS_FOR_VERDICT = 3
+ALPHA = 0.05  # two-sided significance level of every verdict (power 0.8 for the MDE)
+# DESIGN.md §9: pi0_noisy is pi0 with noise on the executed actions, tuned to lose 10 points.
+# This is the design target the control must detect, not a result.
+CONTROL_DESIGNED_DROP = 0.10
 # success averages are sums of k/n fractions, whose float noise (~1e-17) must not decide a
 # verdict: a tie computed in one row order can come out as +3e-17 ("same direction") in another
 DIFFERENCE_DECIMALS = 12
+CLAIM_COLUMNS = [
+    "claim",
+    "difference",
+    "ci_low",
+    "ci_high",
+    "p_value",
+    "mde",
+    "verdict",
+    "better",
+    "worse",
+    "pairs",
+    "paper_difference",
+]
+NOT_MEASURED = "not measured (a method is missing)"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A statement that method `better` succeeds more often than method `worse`."""
+
+    text: str
+    better: str
+    worse: str
+    control: bool = False  # the positive control: its expected effect is designed, not claimed
+
+
+PAPER_CLAIMS = (
+    Claim("PAMAE(pi0) beats its backbone pi0", "pamae_pi0", "pi0"),
+    Claim("PAMAE(pi0.5) beats its backbone pi0.5", "pamae_pi05", "pi05"),
+    Claim("PAMAE(pi0) beats pi0 (labeled): phase labels alone are not enough", "pamae_pi0", "pi0_labeled"),
+    Claim("PAMAE(pi0) beats ProgressVLA: progress cues alone are not enough", "pamae_pi0", "progressvla"),
+    Claim("Full beats -S1 (Stage-1 warm-up matters)", "pamae_pi0", "pamae_pi0_no_s1"),
+    Claim("Full beats -R (routing alignment matters)", "pamae_pi0", "pamae_pi0_no_route"),
+    Claim("Full beats -P (phase supervision matters)", "pamae_pi0", "pamae_pi0_no_phase"),
+)
+POSITIVE_CONTROL = Claim("pi0_noisy is worse than pi0 (positive control)", "pi0", "pi0_noisy", control=True)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A paired comparison of two methods on matched episodes; differences are fractions."""
+
+    difference: float  # task-averaged success of `better` minus that of `worse`
+    ci_low: float
+    ci_high: float
+    se: float
+    p_value: float  # exact McNemar on the pooled discordant pairs
+    mde: float  # minimum detectable difference at 80% power
+    pairs: int
+    better_only: int  # b: `better` succeeded, `worse` failed
+    worse_only: int  # c: the reverse
 
 
 def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -78,25 +145,32 @@ def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def per_seed_average(episodes: pd.DataFrame, method: str) -> pd.Series:
-    """Success averaged over tasks for each training seed of `method` (index: seed)."""
+def method_average(episodes: pd.DataFrame, method: str) -> float:
+    """Success of `method` averaged over tasks (tasks weigh equally, like Table I's Avg.)."""
     chosen = episodes[episodes["method"] == method]
-    return chosen.groupby(["seed", "task"])["success"].mean().groupby("seed").mean()
+    return task_average(chosen["success"].astype(np.float64), chosen["task"])
 
 
 def method_averages(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per method: the task average and its episode bootstrap interval stratified by (task, seed).
+
+    Training seeds share one pretraining and there are few of them, so the interval is over the
+    sampling of trial states given the trained policies, never over seeds.
+    """
     rows = []
     for method in episodes["method"].unique():
-        per_seed = per_seed_average(episodes, method)
-        low, high = bootstrap_mean_interval(per_seed.to_numpy(), seed=BOOTSTRAP_SEED)
-        task_rates = episodes[episodes["method"] == method].groupby("task")["success"].mean()
+        chosen = episodes[episodes["method"] == method]
+        result = stratified_bootstrap(
+            chosen["success"].astype(np.float64), chosen["task"], chosen["seed"], seed=BOOTSTRAP_SEED
+        )
         rows.append(
             {
                 "method": method,
-                "avg": task_rates.mean(),
-                "ci_low": low,
-                "ci_high": high,
-                "seeds": len(per_seed),
+                "avg": result.estimate,
+                "ci_low": result.low,
+                "ci_high": result.high,
+                "seeds": chosen["seed"].nunique(),
+                "episodes": len(chosen),
             }
         )
     return pd.DataFrame(rows)
@@ -122,82 +196,249 @@ def table2(cells: pd.DataFrame, averages: pd.DataFrame) -> pd.DataFrame:
 
 
 def routing_table(chunks: pd.DataFrame) -> pd.DataFrame:
+    """Run length, PCP, pair PCP and NMI per PAMAE variant, beside the phase-following oracle."""
     rows = []
     for method in [m for m in PAMAE_METHODS if m in set(chunks["method"])]:
-        chosen = chunks[chunks["method"] == method].sort_values(["task", "seed", "trial", "chunk"])
-        episodes = [g["dominant_expert"].tolist() for _, g in chosen.groupby(["task", "seed", "trial"])]
+        chosen = chunks[chunks["method"] == method].sort_values([*EPISODE_KEYS, "chunk"], kind="stable")
+        episodes = [g for _, g in chosen.groupby(EPISODE_KEYS)]
+        dominant, phase = chosen["dominant_expert"], chosen["phase"]
         rows.append(
             {
                 "method": method,
-                "mean_run_length_chunks": mean_run_length(episodes),
-                "PCP": 100 * phase_conditioned_dominance_purity(chosen["dominant_expert"], chosen["phase"]),
+                "mean_run_length_chunks": mean_run_length([g["dominant_expert"].tolist() for g in episodes]),
+                "PCP": 100 * phase_conditioned_dominance_purity(dominant, phase),
                 "chunks": len(chosen),
+                "oracle_run_length": oracle_run_length([g["phase"].tolist() for g in episodes]),
+                "oracle_pcp": 100 * oracle_pcp(phase),
+                # the earlier prior design gave the pair {2y, 2y+1} of each phase equal mass
+                "pcp_pairs": 100 * phase_conditioned_dominance_purity(dominant // 2, phase),
+                "nmi": normalized_mutual_information(dominant, phase),
             }
         )
     return pd.DataFrame(rows).round(3)
 
 
-def paired_difference(
-    episodes: pd.DataFrame, better: str, worse: str
-) -> tuple[float, float, float, int] | None:
-    """Mean over shared seeds of (avg success of `better` - of `worse`), bootstrap 95% interval, seeds."""
-    a, b = per_seed_average(episodes, better), per_seed_average(episodes, worse)
-    seeds = a.index.intersection(b.index)
-    if len(seeds) == 0:
+def matched_pairs(episodes: pd.DataFrame, better: str, worse: str) -> pd.DataFrame:
+    """Episodes of `better` and `worse` matched on (task, seed, trial), sorted by that key.
+
+    Columns: task, seed, trial, a (success of `better`), b (success of `worse`).
+    """
+    sides = []
+    for method, name in ((better, "a"), (worse, "b")):
+        chosen = episodes.loc[episodes["method"] == method, [*EPISODE_KEYS, "env_seed", "success"]]
+        if chosen.duplicated(EPISODE_KEYS).any():
+            raise ValueError(f"{method} has more than one episode for some (task, seed, trial)")
+        sides.append(chosen.rename(columns={"success": name, "env_seed": f"env_seed_{name}"}))
+    pairs = sides[0].merge(sides[1], on=EPISODE_KEYS, how="inner")
+    if (pairs["env_seed_a"] != pairs["env_seed_b"]).any():
+        raise ValueError(f"{better} and {worse} started matched episodes from different env seeds")
+    pairs = pairs.sort_values(EPISODE_KEYS, kind="stable").reset_index(drop=True)
+    return pairs[[*EPISODE_KEYS, "a", "b"]].astype({"a": int, "b": int})
+
+
+def paired_comparison(episodes: pd.DataFrame, better: str, worse: str) -> Comparison | None:
+    """`better` minus `worse` on matched episodes; None when they share no episode."""
+    pairs = matched_pairs(episodes, better, worse)
+    if pairs.empty:
         return None
-    diff = (a[seeds] - b[seeds]).to_numpy()
-    low, high = bootstrap_mean_interval(diff, seed=BOOTSTRAP_SEED)
-    mean, low, high = (round(float(x), DIFFERENCE_DECIMALS) for x in (diff.mean(), low, high))
-    return mean, low, high, len(seeds)
+    diff = (pairs["a"] - pairs["b"]).astype(np.float64)
+    boot = stratified_bootstrap(diff, pairs["task"], pairs["seed"], seed=BOOTSTRAP_SEED)
+    b = int(((pairs["a"] == 1) & (pairs["b"] == 0)).sum())
+    c = int(((pairs["a"] == 0) & (pairs["b"] == 1)).sum())
+    n = len(pairs)
+    pooled = (pairs["a"].sum() + pairs["b"].sum()) / (2 * n)
+    return Comparison(
+        difference=round(boot.estimate, DIFFERENCE_DECIMALS),
+        ci_low=round(boot.low, DIFFERENCE_DECIMALS),
+        ci_high=round(boot.high, DIFFERENCE_DECIMALS),
+        se=round(boot.se, DIFFERENCE_DECIMALS),
+        p_value=mcnemar_exact(b, c),
+        mde=round(minimum_detectable_difference(n, (b + c) / n, pooled), DIFFERENCE_DECIMALS),
+        pairs=n,
+        better_only=b,
+        worse_only=c,
+    )
 
 
-def verdict(result: tuple[float, float, float, int] | None) -> str:
-    """Our answer to one claim; a bootstrap over fewer than MIN_SEEDS_FOR_VERDICT seeds is no test."""
+def verdict(result: Comparison | None, expected: float | None, control: bool = False) -> str:
+    """Our answer to one claim whose expected gain is `expected` (a fraction; None: unknown).
+
+    Significant means the bootstrap interval excludes 0 and McNemar's p < ALPHA. A result that is
+    not significant is only evidence against the claim if the budget could have detected the
+    claimed gain (the paper's difference, or the designed drop of the control): MDE <= expected.
+    """
     if result is None:
-        return "not measured (a method is missing)"
-    mean, low, high, seeds = result
-    if low > 0 and seeds < MIN_SEEDS_FOR_VERDICT:
-        return (
-            f"same direction, untested: {seeds} training seeds "
-            f"(the bootstrap needs at least {MIN_SEEDS_FOR_VERDICT})"
-        )
-    if low > 0:
-        return "supported (interval above 0)"
-    if mean > 0:
-        return "same direction, not significant (interval includes 0)"
-    return "not supported (our difference is <= 0)"
+        return NOT_MEASURED
+    if result.ci_low > 0 and result.p_value < ALPHA:
+        return "supported"
+    if result.ci_high < 0 and result.p_value < ALPHA:
+        return "contradicted (significantly worse)"
+    if expected is not None and not math.isnan(expected) and result.mde > expected:
+        kind = "designed" if control else "claimed"
+        return f"untestable at this budget (MDE {100 * result.mde:.1f} pts > {kind} {100 * expected:.1f} pts)"
+    if result.difference > 0:
+        return "same direction, not significant"
+    if expected is None or math.isnan(expected):
+        return "not supported (our difference is <= 0)"
+    return "not supported (the budget detects the claimed gain)"
 
 
-def claims(episodes: pd.DataFrame) -> list[tuple[str, tuple[float, float, float, int] | None]]:
-    """The paper's comparative claims as (statement, paired difference) pairs."""
-    pairs = [
-        ("PAMAE(pi0) beats its backbone pi0", "pamae_pi0", "pi0"),
-        ("PAMAE(pi0.5) beats its backbone pi0.5", "pamae_pi05", "pi05"),
-        ("PAMAE(pi0) beats pi0 (labeled): phase labels alone are not enough", "pamae_pi0", "pi0_labeled"),
-        ("PAMAE(pi0) beats ProgressVLA: progress cues alone are not enough", "pamae_pi0", "progressvla"),
-        ("Full beats -S1 (Stage-1 warm-up matters)", "pamae_pi0", "pamae_pi0_no_s1"),
-        ("Full beats -R (routing alignment matters)", "pamae_pi0", "pamae_pi0_no_route"),
-        ("Full beats -P (phase supervision matters)", "pamae_pi0", "pamae_pi0_no_phase"),
-    ]
-    return [(text, paired_difference(episodes, a, b)) for text, a, b in pairs]
-
-
-def largest_drop(episodes: pd.DataFrame) -> tuple[str, tuple[float, float, float, int] | None]:
+def largest_drop_claim(episodes: pd.DataFrame) -> Claim:
     """The claim that -R hurts most, tested like the others: the paired difference between the
     other ablation with the lowest average and -R (a 1-point gap in the averages is no finding)."""
     method_of = {name: method for method, name in TABLE2_COLUMNS.items()}
     averages = {
-        name: per_seed_average(episodes, method_of[name]).mean()
+        name: method_average(episodes, method_of[name])
         for name in ("-S1", "-P")
         if (episodes["method"] == method_of[name]).any()
     }
     if not averages:
-        return "-R is the largest drop among the ablations", None
+        return Claim("-R is the largest drop among the ablations", method_of["-S1"], method_of["-R"])
     runner_up = min(averages, key=averages.get)
-    return (
+    return Claim(
         f"-R is the largest drop among the ablations ({runner_up}, the next lowest, minus -R)",
-        paired_difference(episodes, method_of[runner_up], method_of["-R"]),
+        method_of[runner_up],
+        method_of["-R"],
     )
+
+
+def all_claims(episodes: pd.DataFrame) -> list[Claim]:
+    """The paper's claims, the largest-drop claim and the positive control, in report order."""
+    return [*PAPER_CLAIMS, largest_drop_claim(episodes), POSITIVE_CONTROL]
+
+
+def paper_averages(paper_dir: Path) -> dict[str, float]:
+    """The paper's Avg. success (%) per method id, from its Table I and then Table II."""
+    paper1 = pd.read_csv(paper_dir / "table1.csv").set_index("Method")["Avg."]
+    paper2 = pd.read_csv(paper_dir / "table2.csv").set_index("Task").loc["Avg."]
+    averages = {method: float(paper1[name]) for method, name in TABLE1_ROWS.items() if name in paper1.index}
+    for method, name in TABLE2_COLUMNS.items():
+        if name in paper2.index:
+            averages.setdefault(method, float(paper2[name]))
+    return averages
+
+
+def paper_difference(claim: Claim, paper: dict[str, float]) -> float:
+    """The paper's own difference (points) between the claim's two methods; nan if not reported."""
+    if claim.control or claim.better not in paper or claim.worse not in paper:
+        return float("nan")
+    return round(paper[claim.better] - paper[claim.worse], DIFFERENCE_DECIMALS)
+
+
+def in_points(fraction: float) -> float:
+    """A success fraction in points, rounded so that x100 adds no float noise of its own."""
+    return round(100 * fraction, DIFFERENCE_DECIMALS - 2)
+
+
+def claim_row(claim: Claim, result: Comparison | None, paper: dict[str, float]) -> dict:
+    """One row of claims.csv; every difference is in points of task-averaged success."""
+    paper_points = paper_difference(claim, paper)
+    expected = CONTROL_DESIGNED_DROP if claim.control else paper_points / 100
+    numbers = (
+        {name: float("nan") for name in ("difference", "ci_low", "ci_high", "p_value", "mde")}
+        if result is None
+        else {
+            "difference": in_points(result.difference),
+            "ci_low": in_points(result.ci_low),
+            "ci_high": in_points(result.ci_high),
+            "p_value": result.p_value,
+            "mde": in_points(result.mde),
+        }
+    )
+    return {
+        "claim": claim.text,
+        **numbers,
+        "verdict": verdict(result, expected, control=claim.control),
+        "better": claim.better,
+        "worse": claim.worse,
+        "pairs": None if result is None else result.pairs,
+        "paper_difference": paper_points,
+    }
+
+
+def claims_table(episodes: pd.DataFrame, paper_dir: Path) -> pd.DataFrame:
+    """claims.csv: one paired comparison per claim, with the paper's difference beside it."""
+    paper = paper_averages(paper_dir)
+    rows = [
+        claim_row(claim, paired_comparison(episodes, claim.better, claim.worse), paper)
+        for claim in all_claims(episodes)
+    ]
+    return pd.DataFrame(rows, columns=CLAIM_COLUMNS).astype({"pairs": "Int64"})
+
+
+def points(value: float, signed: bool = True) -> str:
+    return "-" if pd.isna(value) else (f"{value:+.1f}" if signed else f"{value:.1f}")
+
+
+def power_sentence(claims: pd.DataFrame) -> str:
+    """How much the budget can detect: pairs per comparison and the range of MDEs."""
+    measured = claims.dropna(subset=["mde"])
+    if measured.empty:
+        return "No claim could be measured (methods are missing)."
+    pairs = measured["pairs"].astype(int)
+    pair_text = f"{pairs.min()}" if pairs.min() == pairs.max() else f"{pairs.min()}-{pairs.max()}"
+    gains = claims["paper_difference"].dropna()
+    gain_text = (
+        f"; the paper claims gains of {gains.min():.1f} to {gains.max():.1f} points" if len(gains) else ""
+    )
+    return (
+        f"Power of the budget: each comparison pairs {pair_text} matched episodes; at 80% power and "
+        f"two-sided alpha {ALPHA} the minimum detectable difference is {measured['mde'].min():.1f} to "
+        f"{measured['mde'].max():.1f} points (Connor's McNemar formula at the observed discordant-pair "
+        f"fraction; the unpaired bound where no pair was discordant){gain_text}, and the positive control "
+        f"is designed to lose {100 * CONTROL_DESIGNED_DROP:.0f}."
+    )
+
+
+def claims_markdown(claims: pd.DataFrame) -> list[str]:
+    lines = [
+        "## The paper's claims, tested on our numbers",
+        "",
+        "Difference = task-averaged success of the first method minus the second (points), paired per "
+        "matched episode (same task, seed and trial: the same initial state and flow noise). 95% CI: "
+        "percentile bootstrap of the matched pairs within each (task, seed) stratum; p: exact McNemar "
+        f"test on the discordant pairs; a claim is supported when the interval excludes 0 and p < {ALPHA}. "
+        "MDE: the difference the budget detects with 80% power. Paper: the paper's own difference.",
+        "",
+        power_sentence(claims),
+        "",
+        "| Claim | Difference (pts) | 95% CI | p (McNemar) | MDE (pts) | Paper (pts) | Verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, row in claims.iterrows():
+        ci = "-" if pd.isna(row["ci_low"]) else f"{row['ci_low']:+.1f} to {row['ci_high']:+.1f}"
+        p = "-" if pd.isna(row["p_value"]) else f"{row['p_value']:.3g}"
+        lines.append(
+            f"| {row['claim']} | {points(row['difference'])} | {ci} | {p} "
+            f"| {points(row['mde'], signed=False)} | {points(row['paper_difference'])} | {row['verdict']} |"
+        )
+    return lines
+
+
+def routing_markdown(routing: pd.DataFrame, paper_dir: Path) -> list[str]:
+    paper = pd.read_csv(paper_dir / "routing.csv")
+    reported = "; ".join(
+        f"{row['Method']} run length {row['mean_run_length_chunks']:g} chunks, PCP {row['PCP']:.1f}%"
+        for _, row in paper.iterrows()
+    )
+    lines = [
+        f"## Routing (paper: {reported})",
+        "",
+        "Oracle = a router that follows the post-hoc phase labels perfectly (its dominant expert is the "
+        "primary expert 2y of each chunk's phase y) on the same episodes: the ceiling of run length and "
+        "PCP here. Pair PCP groups experts into their phase pairs {2y, 2y+1}. NMI = I(d; y) / H(y): 0 for "
+        "a constant router, 1 when the dominant expert determines the phase.",
+        "",
+        "| Method | run length (chunks) | oracle run length | PCP (%) | oracle PCP (%) | pair PCP (%) "
+        "| NMI |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, row in routing.iterrows():
+        lines.append(
+            f"| {row['method']} | {row['mean_run_length_chunks']:.2f} | {row['oracle_run_length']:.2f} "
+            f"| {row['PCP']:.1f} | {row['oracle_pcp']:.1f} | {row['pcp_pairs']:.1f} | {row['nmi']:.3f} |"
+        )
+    return lines
 
 
 def comparison_markdown(
@@ -205,6 +446,7 @@ def comparison_markdown(
     ours2: pd.DataFrame,
     averages: pd.DataFrame,
     routing: pd.DataFrame,
+    claims: pd.DataFrame,
     episodes: pd.DataFrame,
     paper_dir: Path,
     scale: str,
@@ -219,10 +461,13 @@ def comparison_markdown(
         "Generated by `pamae report` from the evaluation outputs; regenerate, do not edit.",
         f"Trials per (method, task): {int(episodes.groupby(['method', 'task']).size().min())}; "
         f"training seeds per method: {seeds}.",
+        "The training seeds fine-tune from one shared pretraining, so every interval below covers the "
+        "sampling of trial states (an episode bootstrap stratified by task and seed) given the trained "
+        "policies, not the variation between training runs; none is computed from the seeds.",
         "",
-        "## Table I: success (%), ours / paper; Avg. with a seed-level bootstrap 95% interval",
+        "## Table I: success (%), ours / paper; Avg. with its episode-bootstrap 95% interval",
         "",
-        "| Method | " + " | ".join(TASK_COLUMNS.values()) + " | Avg. (ours, 95% CI) | Avg. (paper) |",
+        "| Method | " + " | ".join(TASK_COLUMNS.values()) + " | Avg. (ours, trials 95% CI) | Avg. (paper) |",
         "|---|" + "---|" * (len(TASK_COLUMNS) + 2),
     ]
     method_of = {v: k for k, v in TABLE1_ROWS.items()}
@@ -246,32 +491,7 @@ def comparison_markdown(
     for _, row in ours2.iterrows():
         cells = [f"{row[c]:.1f} / {paper2.loc[row['Task'], c]:.1f}" for c in ours2.columns if c != "Task"]
         lines.append(f"| {row['Task']} | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "## The paper's claims, tested on our numbers",
-        "",
-        "Difference = mean over training seeds of the task-averaged success difference (points), "
-        "with a paired seed-level bootstrap 95% interval.",
-        "",
-        "| Claim | Difference (pts) | 95% CI | Verdict |",
-        "|---|---|---|---|",
-    ]
-    for text, result in [*claims(episodes), largest_drop(episodes)]:
-        numbers = (
-            ("-", "-")
-            if result is None
-            else (f"{100 * result[0]:+.1f}", f"{100 * result[1]:+.1f} to {100 * result[2]:+.1f}")
-        )
-        lines.append(f"| {text} | {numbers[0]} | {numbers[1]} | {verdict(result)} |")
-    lines += [
-        "",
-        "## Routing (paper: PAMAE(pi0) run length 8 chunks, PCP 89.0%)",
-        "",
-        "| Method | mean run length (chunks) | PCP (%) |",
-        "|---|---|---|",
-    ]
-    for _, row in routing.iterrows():
-        lines.append(f"| {row['method']} | {row['mean_run_length_chunks']:.2f} | {row['PCP']:.1f} |")
+    lines += ["", *claims_markdown(claims), "", *routing_markdown(routing, paper_dir)]
     return "\n".join(lines) + "\n"
 
 
@@ -305,14 +525,16 @@ def run(args: argparse.Namespace) -> None:
     cells, averages = success_cells(episodes), method_averages(episodes)
     ours1, ours2 = table1(cells, averages), table2(cells, averages)
     routing = routing_table(chunks) if len(chunks) else pd.DataFrame()
+    claims = claims_table(episodes, args.paper)
     out = args.out_dir
     write_csv(ours1, out / "table1.csv")
     write_csv(ours2, out / "table2.csv")
     write_csv(cells, out / "success.csv")
     write_csv(averages, out / "averages.csv")
+    write_csv(claims, out / "claims.csv")
     write_csv(routing, out / "routing.csv")
     write_text(
-        comparison_markdown(ours1, ours2, averages, routing, episodes, args.paper, args.scale),
+        comparison_markdown(ours1, ours2, averages, routing, claims, episodes, args.paper, args.scale),
         out / "comparison.md",
     )
     print(ours1.to_string(index=False))

@@ -5,8 +5,16 @@
         --labels L1 .. L5 --init PRETRAIN_OUT/model.pt
 
 OUT receives config.yaml (the resolved configuration and arguments), losses.csv (every
-log_every steps: the total, each loss term and its weight), last.pt (every checkpoint_every
-steps, for --resume) and model.pt (written once, at the end: the run's product).
+log_every steps: the total, each loss term and its weight), validation.csv (held-out L_fm in
+raw action units per task, before the first step and then at every checkpoint of a fine-tune,
+at the end of a pretraining; see validation.py),
+validation_frames.parquet (the final model's val_fm per held-out frame), last.pt (every
+checkpoint_every steps, for --resume) and model.pt (written once, at the end: the run's product).
+
+Held-out episodes: the last --holdout-episodes episodes of every store (default
+scales.<S>.train.validation_episodes) are never trained on, nor used to fit the normalizer,
+T95 or the phi statistics; fine-tuning and a pretraining on the same stores hold out the same
+ones, so validation L_fm is clean in both.
 
 Determinism: the model init, the batch order (a seeded permutation per epoch) and the noise
 and flow times (a generator seeded per step) are all functions of --seed and the step, so a
@@ -34,6 +42,7 @@ from tqdm import tqdm
 
 from pamae.config import DEFAULT_CONFIG, load_config
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, store_fingerprint
+from pamae.data.store import atomic_file
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pamae.models.config import BACKBONES, MethodConfig, ModelConfig
@@ -50,7 +59,8 @@ from pamae.models.context import (
 from pamae.models.normalize import Normalizer
 from pamae.models.objective import finetune_loss, pretrain_loss
 from pamae.models.schedule import loss_weights
-from pamae.models.vla import VLA, load_pretrained
+from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
+from pamae.validation import ValidationSet, frame_losses, frame_table, summary_rows
 
 NORMALIZATION = {"pi0": "zscore", "pi05": "quantile"}
 TERMS = ("fm", "phase", "route", "smooth", "lb", "progress", "forward")
@@ -72,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--labels", type=Path, nargs="+", default=None, help="phase labels, one per store, same order"
     )
     parser.add_argument("--init", type=Path, default=None, help="pretrained model.pt (fine-tuning)")
+    parser.add_argument(
+        "--holdout-episodes",
+        type=int,
+        default=None,
+        help="validation episodes held out per store (default scales.<S>.train.validation_episodes)",
+    )
     parser.add_argument(
         "--context-cache", type=Path, default=None, help="cache dir (default INIT_DIR/context_cache)"
     )
@@ -155,6 +171,12 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
             raise ValueError("--init is for --stage finetune; pretraining starts from scratch")
         method = MethodConfig.backbone_only(args.method)
     else:
+        entry = config.get("methods", {}).get(args.method, {})
+        if entry.get("kind") == "control":
+            raise ValueError(
+                f"methods.{args.method} is a positive control of {entry['of']!r}: it is never trained; "
+                f"evaluate {entry['of']}'s checkpoint with pamae eval --action-noise {entry['action_noise']}"
+            )
         method = MethodConfig.from_config(config, args.method)
         if args.init is None:
             raise ValueError(f"--stage finetune --method {args.method} needs --init (a pretrained model.pt)")
@@ -165,6 +187,10 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
     if args.labels is not None and len(args.labels) != len(args.demos):
         raise ValueError(f"--labels: got {len(args.labels)} files for {len(args.demos)} --demos stores")
     train = {**settings["train"], **settings["train"][args.stage]}
+    if args.holdout_episodes is not None:
+        if args.holdout_episodes < 0:
+            raise ValueError(f"--holdout-episodes must be >= 0, got {args.holdout_episodes}")
+        train["validation_episodes"] = args.holdout_episodes
     return config, scale, method, train
 
 
@@ -186,22 +212,35 @@ def prepare_out(args: argparse.Namespace) -> Path | None:
     return None
 
 
-class LossLog:
-    """OUT/losses.csv; rows are buffered and written with each checkpoint, so the file never
-    runs ahead of the checkpoint a resume starts from."""
+class CsvLog:
+    """A CSV log whose rows are buffered and written with each checkpoint, so the file never
+    runs ahead of the checkpoint a resume starts from; a resume keeps the rows with step below
+    `keep_below`."""
 
-    def __init__(self, path: Path, resume_step: int):
+    def __init__(self, path: Path, columns: list[str], keep_below: int):
         self.path = path
-        self.columns = ["step", "lr", "loss", *TERMS, *(f"w_{t}" for t in TERMS[1:])]
+        self.columns = columns
         self.rows: list[dict] = []
         kept = []
-        if resume_step > 0 and path.exists():
+        if keep_below > 0 and path.exists():
             with path.open() as f:
-                kept = [row for row in csv.DictReader(f) if int(row["step"]) < resume_step]
+                kept = [row for row in csv.DictReader(f) if int(row["step"]) < keep_below]
         with path.open("w", newline="") as f:
             writer = csv.DictWriter(f, self.columns)
             writer.writeheader()
             writer.writerows(kept)
+
+    def flush(self) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.columns).writerows(self.rows)
+        self.rows = []
+
+
+class LossLog(CsvLog):
+    """OUT/losses.csv: the total, each loss term and its weight, every log_every steps."""
+
+    def __init__(self, path: Path, resume_step: int):
+        super().__init__(path, ["step", "lr", "loss", *TERMS, *(f"w_{t}" for t in TERMS[1:])], resume_step)
 
     def add(self, step: int, lr: float, loss: float, terms: dict, weights: dict) -> None:
         row = {"step": step, "lr": f"{lr:.6g}", "loss": f"{loss:.6g}"}
@@ -209,10 +248,17 @@ class LossLog:
         row.update({f"w_{t}": f"{w:.6g}" for t, w in weights.items()})
         self.rows.append(row)
 
-    def flush(self) -> None:
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.columns).writerows(self.rows)
-        self.rows = []
+
+class ValidationLog(CsvLog):
+    """OUT/validation.csv: held-out val_fm per task after `step` training steps (0 = the start).
+    A resume from step S keeps the rows up to S (the row at S was written with its checkpoint)."""
+
+    def __init__(self, path: Path, resume_step: int):
+        super().__init__(path, ["step", "task", "val_fm", "frames"], resume_step + 1 if resume_step else 0)
+
+    def add(self, step: int, table) -> None:
+        for row in summary_rows(step, table):
+            self.rows.append({**row, "val_fm": f"{row['val_fm']:.6g}"})
 
 
 def build_cache(live: LiveContext, data: DemoData, files: list[Path]) -> ContextCache:
@@ -242,17 +288,28 @@ class Setup:
     t95: float
     image_size: int
     contexts: Callable | None = None  # fine-tuning: global frame index -> (h_t, mask)
+    validation: ValidationSet | None = None  # held-out frames, fixed noise and tau
+    val_contexts: Callable | None = None  # h_t of the validation frames (live in pretraining)
 
 
-def setup_pretrain(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig) -> Setup:
-    """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on these demos."""
+def setup_pretrain(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, holdout: int) -> Setup:
+    """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on the training
+    episodes of these demos."""
     data = DemoData(args.demos, args.labels, load_images=True)
+    held = data.holdout(holdout)
     tokenizer = WordTokenizer.build(data.instructions)
-    normalizer = Normalizer.fit(NORMALIZATION[method.backbone], data.state.numpy(), data.action.numpy())
+    train_frames = data.frames_of(~held)
+    normalizer = Normalizer.fit(
+        NORMALIZATION[method.backbone], data.state[train_frames].numpy(), data.action[train_frames].numpy()
+    )
     model = VLA(method, cfg, len(tokenizer))
-    t95 = data.t95()
-    dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95)
-    return Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
+    t95 = data.t95(~held)
+    dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
+    setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
+    if held.any():
+        setup.validation = ValidationSet.build(dataset, held)
+        setup.val_contexts = LiveContext(model, dataset, normalizer)
+    return setup
 
 
 def check_init(
@@ -270,18 +327,27 @@ def check_init(
         raise CheckpointError(f"{where}: model sizes differ from scales.{scale}.model in {args.config}")
 
 
-def setup_finetune(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict) -> Setup:
+def setup_finetune(
+    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict, train: dict
+) -> Setup:
     """The pretrained VLA with its action module replaced by the method's, backbone frozen;
-    vocabulary and normalizer come from pretraining, T95 from these demos."""
+    vocabulary and normalizer come from pretraining, T95 from these demos' training episodes.
+    `action_init: fresh` keeps only the backbone: the action module starts from its own init."""
     tokenizer = WordTokenizer(init["vocab"])
     normalizer = Normalizer.from_dict(init["normalizer"])
     model = VLA(method, cfg, len(tokenizer))
-    load_pretrained(
-        model,
-        init["model"],
-        method.upcycle_noise,
-        torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)),
-    )
+    if train.get("action_init", "pretrained") == "fresh":
+        backbone = {
+            k.removeprefix("backbone."): v for k, v in init["model"].items() if k.startswith("backbone.")
+        }
+        model.backbone.load_state_dict(backbone)
+    else:
+        load_pretrained(
+            model,
+            init["model"],
+            method.upcycle_noise,
+            torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)),
+        )
     model.freeze_backbone()
     files = None
     if not args.live_context:
@@ -291,15 +357,21 @@ def setup_finetune(args: argparse.Namespace, method: MethodConfig, cfg: ModelCon
     data = DemoData(args.demos, args.labels, load_images=files is None or not all(f.exists() for f in files))
     if not data.has_labels:
         raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
-    t95 = data.t95()
-    dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95)
+    held = data.holdout(int(train.get("validation_episodes", 0)))
+    t95 = data.t95(~held)
+    dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
+    fit_phi_standardization(model, dataset.phi[dataset.items])  # phi mean/std of the training frames
     live = LiveContext(model, dataset, normalizer) if data.images is not None else None
     if files is None:
         contexts = live
     else:
         contexts = build_cache(live, data, files)
         data.images = None  # the cache replaces the images; free them
-    return Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
+    setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
+    if held.any():
+        setup.validation = ValidationSet.build(dataset, held)
+        setup.val_contexts = contexts
+    return setup
 
 
 def restore(
@@ -333,7 +405,11 @@ def run(args: argparse.Namespace) -> None:
     if resume_from is not None and resume_from.name == "model.pt":
         return
     torch.manual_seed(args.seed)
-    setup = setup_pretrain(args, method, cfg) if init is None else setup_finetune(args, method, cfg, init)
+    holdout = int(train.get("validation_episodes", 0))
+    if init is None:
+        setup = setup_pretrain(args, method, cfg, holdout)
+    else:
+        setup = setup_finetune(args, method, cfg, init, train)
     model = setup.model
     trainable = [p for p in model.parameters() if p.requires_grad]
     groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
@@ -370,6 +446,19 @@ def run(args: argparse.Namespace) -> None:
         }
 
     log = LossLog(args.out / "losses.csv", start)
+    val_log = ValidationLog(args.out / "validation.csv", start)
+
+    def validate(step: int):
+        """Score the held-out frames; log their per-task means; return the per-frame table."""
+        if setup.validation is None:
+            return None
+        losses = frame_losses(model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer)
+        table = frame_table(setup.dataset, setup.validation, losses)
+        val_log.add(step, table)
+        return table
+
+    if start == 0:
+        validate(0)
     model.train()
     last_good, t0 = start, time.time()
     bar = tqdm(
@@ -406,13 +495,26 @@ def run(args: argparse.Namespace) -> None:
             log.add(step, lr, loss.item(), terms, weights)
             bar.set_postfix(loss=f"{loss.item():.4f}", refresh=False)
         if (step + 1) % train["checkpoint_every"] == 0 or step + 1 == total:
+            # fine-tuning validates at every checkpoint (cached context: about a second);
+            # pretraining, whose validation runs the backbone on the images, at the end only
+            if init is not None or step + 1 == total:
+                final_table = validate(step + 1)
             log.flush()
+            val_log.flush()
             save_checkpoint(args.out / "last.pt", payload(step + 1))
             last_good = step + 1
     bar.close()
     frames = (total - start) * batch_size * (1 if init is None else 2)
     print(f"{args.stage} {method.name}: {frames / max(time.time() - t0, 1e-9):.1f} frames/s", file=sys.stderr)
     final = payload(total)
+    if setup.validation is not None:
+        if start == total:  # resumed a finished run: score the final model once more
+            final_table = frame_losses(
+                model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer
+            )
+            final_table = frame_table(setup.dataset, setup.validation, final_table)
+        with atomic_file(args.out / "validation_frames.parquet", overwrite=True) as tmp:
+            final_table.to_parquet(tmp, index=False)
     if init is None:
         write_pretrain_cache(setup, args.out / "context_cache")
     save_checkpoint(args.out / "model.pt", final)

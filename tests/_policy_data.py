@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 from pathlib import Path
@@ -119,3 +120,25 @@ def tiny_config(
     train.update(checkpoint_every=checkpoint_every, log_every=1)
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path
+
+
+def train_args(config, stage, method, out, demos, labels=None, init=None, *extra) -> argparse.Namespace:
+    """`pamae train` arguments as the CLI would parse them."""
+    import pamae.train as train
+
+    argv = ["--config", str(config), "--stage", stage, "--method", method, "--out", str(out)]
+    argv += ["--demos", *map(str, demos)]
+    if labels:
+        argv += ["--labels", *map(str, labels)]
+    if init:
+        argv += ["--init", str(init)]
+    parser = argparse.ArgumentParser()
+    train.add_arguments(parser)
+    return parser.parse_args(argv + list(extra))
+
+
+def run_train(*args, **kwargs) -> None:
+    """`pamae train` in this process (so tests can monkeypatch pamae.train)."""
+    import pamae.train as train
+
+    train.run(train_args(*args, **kwargs))

@@ -1,9 +1,15 @@
 """Closed-loop evaluation with stand-in policies (no training needed)."""
 
+import argparse
+import inspect
+
 import numpy as np
+import pandas as pd
 import pytest
 
-from pamae.eval import chunk_rows, evaluate, run_episode
+import pamae.eval
+from pamae.controls import NOISE_STREAM
+from pamae.eval import add_arguments, chunk_rows, evaluate, run, run_episode
 from pamae.models.config import STATE_DIM
 from pamae.tasks import get_task, make_env
 
@@ -45,6 +51,17 @@ class ExpertPolicy:
     def predict_chunk(self, obs, history):
         assert obs["agentview"].shape == (32, 32, 3) and obs["wrist"].dtype == np.uint8
         return self.expert.act()[None].astype(np.float32), None
+
+
+class RandomPolicy(ZeroPolicy):
+    """Draws its chunks from a generator of its own reseeded at reset, as Policy draws flow noise."""
+
+    def reset(self, seed: int = 0) -> None:
+        super().reset(seed)
+        self.rng = np.random.default_rng(seed)
+
+    def predict_chunk(self, obs, history):
+        return self.rng.uniform(-1.0, 1.0, (self.horizon, 7)).astype(np.float32), None
 
 
 class CrashingPolicy(ZeroPolicy):
@@ -109,3 +126,125 @@ def test_bad_arguments_are_named():
         evaluate(ZeroPolicy(), TASK, 0, 0, 0, 4, THRESHOLDS)
     with pytest.raises(ValueError, match="unknown task 'nope'"):
         evaluate(ZeroPolicy(), "nope", 0, 1, 0, 4, THRESHOLDS)
+
+
+@pytest.fixture
+def executed(monkeypatch):
+    """The actions evaluate() sends to env.step, one list per episode."""
+    episodes: list[list[np.ndarray]] = []
+    real_make_env = pamae.eval.make_env
+
+    def make_env(*args, **kwargs):
+        env = real_make_env(*args, **kwargs)
+        reset_episode, step = env.reset_episode, env.step
+
+        def record_reset(seed):
+            episodes.append([])
+            return reset_episode(seed)
+
+        def record_step(action):
+            episodes[-1].append(np.array(action))
+            return step(action)
+
+        env.reset_episode, env.step = record_reset, record_step
+        return env
+
+    monkeypatch.setattr(pamae.eval, "make_env", make_env)
+    return episodes
+
+
+def noisy_run(sigma: float | None, trials: int = 2, seed: int = 1, start: int = 500):
+    options = {} if sigma is None else {"action_noise": sigma}
+    return evaluate(
+        RandomPolicy(), TASK, seed, trials, start, 4, THRESHOLDS, show_progress=False, max_steps=12, **options
+    )
+
+
+def test_zero_action_noise_changes_nothing(executed):
+    today_episodes, today_chunks = noisy_run(None)
+    episodes, chunks = noisy_run(0.0)
+    pd.testing.assert_frame_equal(episodes, today_episodes)
+    pd.testing.assert_frame_equal(chunks, today_chunks)
+    assert episodes.columns.tolist() == [
+        "task", "seed", "trial", "env_seed", "success", "steps", "failure", "action_noise"
+    ]  # fmt: skip
+    assert (episodes["action_noise"] == 0.0).all()
+    for actions, env_seed in zip(executed[2:], episodes["env_seed"], strict=True):
+        planned = np.random.default_rng(env_seed).uniform(-1.0, 1.0, (3, 4, 7)).astype(np.float32)
+        np.testing.assert_array_equal(np.stack(actions), planned.reshape(12, 7))  # exactly the policy's
+
+
+def test_action_noise_moves_only_the_arm_and_repeats(executed):
+    clean, _ = noisy_run(0.0)
+    noisy, _ = noisy_run(0.3)
+    noisy_again, _ = noisy_run(0.3)
+    assert (noisy["action_noise"] == 0.3).all()
+    pd.testing.assert_frame_equal(noisy, noisy_again)
+    clean_actions, noisy_actions, again = (np.stack(sum(executed[i : i + 2], [])) for i in (0, 2, 4))
+    np.testing.assert_array_equal(noisy_actions, again)
+    np.testing.assert_array_equal(noisy_actions[:, 6], clean_actions[:, 6])  # the gripper is untouched
+    assert (noisy_actions[:, :6] != clean_actions[:, :6]).all()
+    assert np.abs(noisy_actions).max() <= 1.0  # clipped to the action range
+    # the noise generator is the trial's own: seeded by its env seed, not by the policy's flow noise
+    for trial, env_seed in enumerate(clean["env_seed"]):
+        rng = np.random.default_rng([env_seed, NOISE_STREAM])
+        arm = clean_actions[12 * trial : 12 * (trial + 1), :6]
+        expected = np.clip(arm + np.stack([rng.normal(0.0, 0.3, 6) for _ in range(12)]), -1.0, 1.0)
+        np.testing.assert_allclose(noisy_actions[12 * trial : 12 * (trial + 1), :6], expected)
+
+
+def test_a_trials_action_noise_does_not_depend_on_its_position(executed):
+    noisy_run(0.3, trials=2, seed=1, start=500)  # env seeds 502, 503
+    alone, _ = noisy_run(0.3, trials=1, seed=0, start=503)
+    assert alone["env_seed"].tolist() == [503]
+    np.testing.assert_array_equal(np.stack(executed[2]), np.stack(executed[1]))
+
+
+def test_negative_action_noise_is_named():
+    with pytest.raises(ValueError, match="--action-noise must be >= 0"):
+        evaluate(ZeroPolicy(), TASK, 0, 1, 0, 4, THRESHOLDS, action_noise=-0.1)
+
+
+EVAL_ARGS = (
+    f"--policy model.pt --method pi0_noisy --task {TASK} --seed 0 --trials 1 --execute 4"
+    " --eval-seed-start 900 --delta-g 0.02 --delta-v 0.003 --delta-c 0.85"
+    " --out e.parquet --routing-out r.parquet"
+)
+
+
+def parse(*extra: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args([*EVAL_ARGS.split(), *extra])
+
+
+def test_noise_and_forced_experts_arguments():
+    args = parse()
+    assert args.action_noise == 0.0 and args.force_experts is None
+    args = parse("--action-noise", "0.3", "--force-experts", "2,3,0")
+    assert args.action_noise == 0.3 and args.force_experts == [2, 3, 0]
+    for bad in ("2,x", "1,-1"):
+        with pytest.raises(SystemExit):
+            parse("--force-experts", bad)
+
+
+@pytest.mark.parametrize("forced", [None, "2,3,0"])
+def test_eval_command_records_noise_and_forced_experts(tmp_path, monkeypatch, forced):
+    import pamae.models.policy
+
+    assert "force_experts" in inspect.signature(pamae.models.policy.load_policy).parameters  # the real API
+    loaded = []
+    monkeypatch.setattr(
+        pamae.models.policy, "load_policy", lambda path, **kw: loaded.append(kw) or ZeroPolicy()
+    )
+    (tmp_path / "model.pt").write_bytes(b"")
+    args = parse("--action-noise", "0.3", *(["--force-experts", forced] if forced else []))
+    args.policy, args.out, args.routing_out = (
+        tmp_path / name for name in ("model.pt", "e.parquet", "r.parquet")
+    )
+    args.max_steps = 4
+    run(args)
+    assert loaded == [{"force_experts": None if forced is None else [2, 3, 0]}]
+    episodes = pd.read_parquet(args.out)
+    assert episodes["method"].tolist() == ["pi0_noisy"] and episodes["action_noise"].tolist() == [0.3]
+    assert episodes["forced_experts"].tolist() == [forced or ""]

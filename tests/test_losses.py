@@ -5,20 +5,65 @@ import math
 import pytest
 import torch
 
+from pamae.metrics import phase_conditioned_dominance_purity
 from pamae.models.config import MethodConfig
-from pamae.models.pamae import load_balance_loss, phase_loss, phase_priors, route_loss, smooth_loss
+from pamae.models.pamae import (
+    load_balance_loss,
+    phase_loss,
+    phase_priors,
+    route_loss,
+    smooth_loss,
+    top_k_routing,
+)
 from pamae.models.progress import forward_model_loss, progress_loss
 from pamae.models.schedule import anneal_factor, loss_weights
 
 
 def test_phase_priors_for_six_experts():
-    p = phase_priors(6, 0.1)
+    p = phase_priors(6, 0.6, 0.3)
     assert p.shape == (3, 6)
     torch.testing.assert_close(p.sum(1), torch.ones(3))
-    torch.testing.assert_close(p[0], torch.tensor([0.45, 0.45, 0.025, 0.025, 0.025, 0.025]))
-    torch.testing.assert_close(p[2], torch.tensor([0.025, 0.025, 0.025, 0.025, 0.45, 0.45]))
-    with pytest.raises(ValueError):
-        phase_priors(2, 0.1)
+    torch.testing.assert_close(p[0], torch.tensor([0.6, 0.3, 0.025, 0.025, 0.025, 0.025]))
+    torch.testing.assert_close(p[2], torch.tensor([0.025, 0.025, 0.025, 0.025, 0.6, 0.3]))
+    assert p.argmax(1).tolist() == [0, 2, 4]  # one primary expert per phase: 2y
+    p9 = phase_priors(9, 0.5, 0.2)  # m = M // 3 = 3: experts 3y, 3y + 1
+    assert p9[1, 3].item() == pytest.approx(0.5) and p9[1, 4].item() == pytest.approx(0.2)
+    assert p9[1, 5].item() == pytest.approx(0.3 / 7)
+    torch.testing.assert_close(p9.sum(1), torch.ones(3))
+
+
+@pytest.mark.parametrize(
+    "experts, primary, secondary, match",
+    [
+        (5, 0.6, 0.3, "at least 6 experts"),
+        (3, 0.6, 0.3, "experts=3"),
+        (6, 0.8, 0.3, "0.8.*0.3"),
+        (6, 0.3, 0.6, "prior_secondary=0.6"),
+        (6, 0.6, 0.0, "do not fit"),
+        (6, 0.1, 0.05, "share"),
+    ],
+)
+def test_phase_priors_reject_masses_that_do_not_fit(experts, primary, secondary, match):
+    with pytest.raises(ValueError, match=match):
+        phase_priors(experts, primary, secondary)
+
+
+def test_pamae_method_config_checks_the_prior_masses():
+    with pytest.raises(ValueError, match="methods.bad: .*prior_primary=0.8"):
+        MethodConfig(name="bad", backbone="pi0", kind="pamae", prior_primary=0.8, prior_secondary=0.3)
+    MethodConfig(name="dense", backbone="pi0", kind="dense", experts=2)  # only PAMAE uses priors
+
+
+def test_a_router_that_outputs_the_priors_has_pcp_one():
+    """The dominant expert, as eval takes it (argmax of the renormalized top-k weights pi~), of a
+    router with pi = p^(y) is expert 2y for every chunk of phase y, so PCP = 1 (the old equal-mass
+    pair tied and capped PCP near 50%)."""
+    priors = phase_priors(6, 0.6, 0.3)
+    phases = torch.tensor([0, 0, 1, 2, 1, 1, 0, 2, 2, 2])
+    pi_sparse, _ = top_k_routing(priors[phases], 3)
+    dominant = pi_sparse.argmax(-1)
+    assert dominant.tolist() == (2 * phases).tolist()
+    assert phase_conditioned_dominance_purity(dominant.numpy(), phases.numpy()) == 1.0
 
 
 def test_phase_loss_is_cross_entropy():
@@ -35,8 +80,9 @@ def test_route_loss_is_kl_pi_to_prior():
     reverse = 0.25 * math.log(0.25 / 0.5) + 0.75 * math.log(0.75 / 0.5)
     assert route_loss(pi, p).item() != pytest.approx(reverse)
     uniform = torch.full((1, 6), 1 / 6)
-    by_hand = (2 / 6) * math.log((1 / 6) / 0.45) + (4 / 6) * math.log((1 / 6) / 0.025)
-    assert route_loss(uniform, phase_priors(6, 0.1)[:1]).item() == pytest.approx(by_hand, rel=1e-5)
+    u = 1 / 6
+    by_hand = u * math.log(u / 0.6) + u * math.log(u / 0.3) + 4 * u * math.log(u / 0.025)
+    assert route_loss(uniform, phase_priors(6, 0.6, 0.3)[:1]).item() == pytest.approx(by_hand, rel=1e-5)
     assert route_loss(p, p).item() == pytest.approx(0.0, abs=1e-7)
 
 

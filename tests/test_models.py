@@ -8,14 +8,16 @@ from _policy_data import TINY_MODEL
 from pamae.config import load_config
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.backbone import Backbone
+from pamae.models.checkpoint import model_from_checkpoint
 from pamae.models.config import STATE_DIM, MethodConfig
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.layers import AdaRMSNorm, RMSNorm
 from pamae.models.normalize import Normalizer, discretize, undiscretize
+from pamae.models.pamae import PamaeExpert
 from pamae.models.phase import episode_phi, gripper_opening, length_t95, phi_step
 from pamae.models.policy import Policy
 from pamae.models.summary import summary_rows
-from pamae.models.vla import VLA
+from pamae.models.vla import PHI_STD_FLOOR, VLA, fit_phi_standardization, load_pretrained
 
 torch.set_num_threads(1)
 CFG = TINY_MODEL
@@ -105,6 +107,7 @@ def test_phi_by_hand():
     gripper = np.array([1.0, 0.5, 0.2])
     actions = np.zeros((3, 7))
     actions[0, :2] = [3.0, 4.0]
+    actions[:, 6] = [1.0, -1.0, 0.3]  # the gripper command is not in ||a_{t-1}||: arm dims only
     phi = episode_phi(gripper, actions, t95=2.0)
     np.testing.assert_allclose(
         phi, [[1.0, 0.0, 0.0, 0.0], [0.5, -0.5, 5.0, 0.5], [0.2, -0.3, 0.0, 1.0]], atol=1e-6
@@ -134,12 +137,14 @@ def test_summary_ratio_is_about_one_and_a_half(scale):
     assert rows["pi0"]["ratio"] == 1.0
 
 
-def fake_checkpoint(method: MethodConfig, seed=0) -> dict:
+def fake_checkpoint(method: MethodConfig, seed=0, phi_frames=None) -> dict:
     torch.manual_seed(seed)
     tok = WordTokenizer.build(["put the red cube in the bin"])
     rng = np.random.default_rng(0)
     norm = Normalizer.fit("zscore", rng.normal(size=(50, STATE_DIM)), rng.uniform(-1, 1, size=(50, 7)))
     model = VLA(method, CFG, len(tok))
+    if phi_frames is not None:
+        fit_phi_standardization(model, phi_frames)
     return {
         "stage": "finetune",
         "model": model.state_dict(),
@@ -226,3 +231,99 @@ def test_progress_guidance_raises_predicted_progress():
 
     plain, guided = final_progress(0.0), final_progress(2.0)
     assert (guided > plain).all()
+
+
+PAMAE = MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", experts=6, top_k=3)
+
+
+def synthetic_episode(n=30, seed=0):
+    """Gripper openings and executed actions of one episode, the gripper command continuous as
+    when sampled (demos have exactly +-1, which the arm-only norm makes irrelevant)."""
+    rng = np.random.default_rng(seed)
+    gripper = np.clip(np.cumsum(rng.normal(0, 0.1, n)) + 0.5, 0.0, 1.0)
+    actions = rng.uniform(-1, 1, size=(n, 7)).astype(np.float32)
+    return gripper, actions
+
+
+def test_phi_offline_equals_online():
+    """Training's episode_phi and the policy's per-step phi (Policy._phi from the history eval
+    passes) agree exactly, raw and after the model's standardization (VLA.condition)."""
+    gripper, actions = synthetic_episode()
+    training = np.concatenate([episode_phi(*synthetic_episode(40, s), t95=20.0) for s in range(3)])
+    policy = Policy(fake_checkpoint(PAMAE, phi_frames=torch.from_numpy(training)))
+    assert policy.t95 == 20.0
+    offline = episode_phi(gripper, actions, policy.t95)
+    online = []
+    for t in range(len(gripper)):
+        history = {"t": t, "gripper": float(gripper[t])}
+        if t > 0:
+            history.update(prev_gripper=float(gripper[t - 1]), prev_action=actions[t - 1])
+        online.append(policy._phi(observation(), history))
+    online = torch.stack(online)
+    np.testing.assert_array_equal(online.numpy(), offline)
+    demo_like = actions.copy()
+    demo_like[:, 6] = np.where(actions[:, 6] > 0, 1.0, -1.0)  # a demo's +-1 gripper command
+    np.testing.assert_array_equal(episode_phi(gripper, demo_like, policy.t95), offline)
+    n = len(gripper)
+    context, mask, state = torch.randn(n, 6, 16), torch.ones(n, 6, dtype=torch.bool), torch.randn(n, 11)
+    standardized_online = policy.model.condition(context, mask, state, online).phi
+    standardized_offline = policy.model.condition(context, mask, state, torch.from_numpy(offline)).phi
+    assert torch.equal(standardized_online, standardized_offline)
+    assert not torch.equal(standardized_online, online)  # the standardization did something
+
+
+def test_fit_phi_standardization_by_hand():
+    model = VLA(PAMAE, CFG, 10)
+    torch.testing.assert_close(model.phi_mean, torch.zeros(4))  # default: the identity
+    torch.testing.assert_close(model.phi_std, torch.ones(4))
+    phi = torch.tensor([[0.0, 1.0, 2.0, 0.5], [1.0, 3.0, 2.0, 0.5]])  # two constant columns
+    fit_phi_standardization(model, phi)
+    torch.testing.assert_close(model.phi_mean, torch.tensor([0.5, 2.0, 2.0, 0.5]))
+    torch.testing.assert_close(model.phi_std, torch.tensor([0.5, 1.0, PHI_STD_FLOOR, PHI_STD_FLOOR]))
+    context, mask = torch.randn(2, 6, CFG.width), torch.ones(2, 6, dtype=torch.bool)
+    out = model.condition(context, mask, torch.randn(2, 11), phi).phi
+    torch.testing.assert_close(out, torch.tensor([[-1.0, -1.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="N, 4"):
+        fit_phi_standardization(model, torch.zeros(0, 4))
+
+
+def test_phi_standardization_travels_with_the_checkpoint():
+    """Fine-tune checkpoints carry phi_mean/phi_std (buffers in state_dict); a pretraining
+    checkpoint (identity standardization) still initializes a fine-tune model."""
+    phi = torch.from_numpy(episode_phi(*synthetic_episode(), t95=20.0))
+    checkpoint = fake_checkpoint(PAMAE, phi_frames=phi)
+    assert "phi_mean" in checkpoint["model"] and "phi_std" in checkpoint["model"]
+    model, _, _ = model_from_checkpoint(checkpoint)
+    torch.testing.assert_close(model.phi_mean, phi.mean(0))
+    torch.testing.assert_close(model.phi_std, phi.std(0, correction=0))
+    pretrain = VLA(MethodConfig.backbone_only("pi0"), CFG, 10)
+    finetune = VLA(PAMAE, CFG, 10)
+    fit_phi_standardization(finetune, phi)
+    load_pretrained(finetune, pretrain.state_dict(), 0.0, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(finetune.phi_mean, phi.mean(0))  # not overwritten by the identity
+    torch.testing.assert_close(finetune.action.trunk.action_in.weight, pretrain.action.trunk.action_in.weight)
+
+
+def test_the_dense_expert_ignores_phi_so_pretraining_is_unchanged():
+    torch.manual_seed(0)
+    model = VLA(MethodConfig.backbone_only("pi0"), CFG, 10).eval()
+    context, mask, state = torch.randn(2, 6, 16), torch.ones(2, 6, dtype=torch.bool), torch.randn(2, 11)
+    z, tau = torch.randn(2, CFG.horizon, 7), torch.rand(2)
+    before = model.velocity(z, tau, model.condition(context, mask, state, torch.rand(2, 4))).velocity
+    fit_phi_standardization(model, torch.rand(10, 4))
+    after = model.velocity(z, tau, model.condition(context, mask, state, torch.rand(2, 4))).velocity
+    torch.testing.assert_close(before, after)
+
+
+def test_policy_with_forced_experts():
+    policy = Policy(fake_checkpoint(PAMAE), force_experts=[2, 3])
+    assert isinstance(policy.model.action, PamaeExpert) and policy.model.action.forced_experts == (2, 3)
+    policy.reset(0)
+    _, routing = policy.predict_chunk(observation(), {"t": 0})
+    assert routing["topk"].tolist() == [[2, 3]] * CFG.flow_steps
+    assert (routing["weights"][:, [0, 1, 4, 5]] == 0).all()
+    with pytest.raises(ValueError, match=r"pamae_pi0.*\[0, 5\]"):
+        Policy(fake_checkpoint(PAMAE), force_experts=[6])
+    dense = MethodConfig(name="pi0", backbone="pi0", kind="dense")
+    with pytest.raises(ValueError, match="PAMAE policy; method pi0 is kind 'dense'"):
+        Policy(fake_checkpoint(dense), force_experts=[0])

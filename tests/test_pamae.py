@@ -6,7 +6,7 @@ from _policy_data import TINY_MODEL
 
 from pamae.models.config import STATE_DIM
 from pamae.models.expert import Conditioning, DenseExpert
-from pamae.models.pamae import PamaeExpert, combine_experts, top_k_routing
+from pamae.models.pamae import PamaeExpert, combine_experts, expert_divergence, top_k_routing
 
 torch.set_num_threads(1)
 CFG = TINY_MODEL
@@ -99,3 +99,47 @@ def test_action_module_is_one_and_a_half_dense():
     dense, pamae = make_pamae()
     ratio = sum(p.numel() for p in pamae.parameters()) / sum(p.numel() for p in dense.parameters())
     assert ratio == pytest.approx(1.5, abs=0.03)
+
+
+@pytest.mark.parametrize("batch, sparse", [(1, True), (4, True), (4, False)])
+def test_forced_experts_replace_the_top_k(batch, sparse):
+    _, pamae = make_pamae()
+    pamae.sparse_dispatch = sparse
+    cond, z, tau = conditioning(batch), torch.randn(batch, CFG.horizon, 7), torch.rand(batch)
+    pamae.force_experts([4, 5])
+    with torch.no_grad():
+        out = pamae(z, tau, cond)
+        q = pamae.trunk(z, tau, cond)
+        pi = pamae.router(pamae.router.routing_feature(cond.pooled, cond.phi, tau))
+        w = pi[:, [4, 5]] / pi[:, [4, 5]].sum(-1, keepdim=True)  # router weights renormalized over {4, 5}
+        expected = w[:, 0, None, None] * pamae.experts[4](q) + w[:, 1, None, None] * pamae.experts[5](q)
+    torch.testing.assert_close(out.velocity, expected)
+    assert out.topk.tolist() == [[4, 5]] * batch  # routing outputs report the forced ids
+    torch.testing.assert_close(out.pi, pi)
+    assert (out.pi_sparse[:, :4] == 0).all()
+    pamae.force_experts(None)
+    assert pamae(z, tau, cond).topk.shape == (batch, 3)
+
+
+@pytest.mark.parametrize("ids", [[6], [-1], [], [2, 2]])
+def test_forced_experts_must_be_distinct_ids_in_range(ids):
+    _, pamae = make_pamae()
+    with pytest.raises(ValueError, match=r"\[0, 5\]"):
+        pamae.force_experts(ids)
+
+
+def test_expert_divergence():
+    cond, z, tau = conditioning(3), torch.randn(3, CFG.horizon, 7), torch.rand(3)
+    _, identical = make_pamae(noise=0.0)  # every expert the dense projection, residual MLP at zero
+    assert expert_divergence(identical, z, tau, cond) == 0.0
+    _, noisy = make_pamae(noise=0.01)
+    assert 0.0 < expert_divergence(noisy, z, tau, cond) < 0.1
+
+    class Opposite(torch.nn.Module):  # e_1(q) = q, e_2(q) = -q: ||e_1 - e_2|| = 2 ||q||
+        def __init__(self):
+            super().__init__()
+            self.trunk = lambda z, tau, cond: z
+            self.experts = torch.nn.ModuleList([torch.nn.Identity(), torch.nn.Identity()])
+            self.experts[1].forward = lambda q: -q
+
+    assert expert_divergence(Opposite(), z, tau, cond) == pytest.approx(2.0)

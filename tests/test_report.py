@@ -2,76 +2,114 @@
 
 import argparse
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from pamae.config import REPO_ROOT
+from pamae.metrics import normalized_mutual_information
 from pamae.report import (
+    CLAIM_COLUMNS,
+    POSITIVE_CONTROL,
     TABLE1_ROWS,
     TABLE2_COLUMNS,
     TASK_COLUMNS,
-    largest_drop,
-    paired_difference,
-    per_seed_average,
+    Comparison,
+    claims_table,
+    largest_drop_claim,
+    matched_pairs,
+    paired_comparison,
     run,
     verdict,
 )
 
 METHODS = sorted(set(TABLE1_ROWS) | set(TABLE2_COLUMNS))
+PAPER = REPO_ROOT / "reports" / "paper"
+BACKBONE_CLAIM = "PAMAE(pi0) beats its backbone pi0"
 
 
 def synthetic_episodes(rates: dict[str, float], seeds=(0, 1), trials=10) -> pd.DataFrame:
-    """Exactly round(rate * trials) successes in every (method, seed, task) cell."""
+    """Exactly round(rate * trials) successes in every (method, seed, task) cell, on the first
+    trials: two methods' matched episodes are as concordant as their rates allow."""
     rows = []
     for method, rate in rates.items():
         for seed in seeds:
             for task in TASK_COLUMNS:
                 wins = round(rate * trials)
                 for trial in range(trials):
-                    rows.append(
-                        {
-                            "method": method,
-                            "task": task,
-                            "seed": seed,
-                            "trial": trial,
-                            "env_seed": trial,
-                            "success": trial < wins,
-                            "steps": 10,
-                            "failure": "",
-                        }
-                    )
+                    rows.append(episode(method, task, seed, trial, trial < wins))
+    return pd.DataFrame(rows)
+
+
+def episode(method: str, task: str, seed: int, trial: int, success: bool) -> dict:
+    return {
+        "method": method,
+        "task": task,
+        "seed": seed,
+        "trial": trial,
+        "env_seed": 1000 * seed + trial,
+        "success": success,
+        "steps": 10,
+        "failure": "",
+    }
+
+
+def matched_episodes(better: str, worse: str, b: int, c: int, both: int, neither: int, seeds=(0, 1)):
+    """In every (task, seed): b pairs where only `better` succeeds, c where only `worse` does,
+    `both` where both do and `neither` where none does."""
+    outcomes = [(1, 0)] * b + [(0, 1)] * c + [(1, 1)] * both + [(0, 0)] * neither
+    rows = []
+    for seed in seeds:
+        for task in TASK_COLUMNS:
+            for trial, (a, z) in enumerate(outcomes):
+                rows.append(episode(better, task, seed, trial, bool(a)))
+                rows.append(episode(worse, task, seed, trial, bool(z)))
     return pd.DataFrame(rows)
 
 
 def synthetic_chunks() -> pd.DataFrame:
-    # one episode, dominant experts 0 0 1 1 | phases 0 0 1 1 -> run length 2, PCP 100
+    # episode 1: dominant 0 0 1 1 | phases 0 0 1 1; episode 2: dominant 1 0 2 3 | phases 0 0 1 1
     return pd.DataFrame(
         {
             "method": "pamae_pi0",
             "task": "shelf_insert",
             "seed": 0,
-            "trial": 0,
-            "chunk": range(4),
-            "dominant_expert": [0, 0, 1, 1],
-            "phase": [0, 0, 1, 1],
+            "trial": [0] * 4 + [1] * 4,
+            "chunk": [0, 1, 2, 3] * 2,
+            "dominant_expert": [0, 0, 1, 1, 1, 0, 2, 3],
+            "phase": [0, 0, 1, 1] * 2,
         }
     )
 
 
-@pytest.fixture
-def report_dir(tmp_path):
-    rates = {m: 0.5 for m in METHODS} | {"pamae_pi0": 0.8, "pamae_pi0_no_route": 0.3}
-    synthetic_episodes(rates).to_parquet(tmp_path / "episodes.parquet")
-    synthetic_chunks().to_parquet(tmp_path / "routing.parquet")
+def run_report(tmp_path, episodes: pd.DataFrame, chunks: pd.DataFrame):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    episodes.to_parquet(tmp_path / "episodes.parquet")
+    chunks.to_parquet(tmp_path / "routing.parquet")
     args = argparse.Namespace(
         episodes=[tmp_path / "episodes.parquet"],
         routing=[tmp_path / "routing.parquet"],
-        paper=REPO_ROOT / "reports" / "paper",
+        paper=PAPER,
         scale="test",
         out_dir=tmp_path / "reports",
     )
     run(args)
     return tmp_path / "reports"
+
+
+FIXTURE_RATES = {m: 0.5 for m in METHODS} | {"pamae_pi0": 0.8, "pamae_pi0_no_route": 0.3, "pi0_noisy": 0.2}
+
+
+@pytest.fixture
+def report_dir(tmp_path):
+    return run_report(tmp_path, synthetic_episodes(FIXTURE_RATES), synthetic_chunks())
+
+
+def paper_average(table: str, method_name: str) -> float:
+    """The paper's Avg. of one row (Table I) or column (Table II), read the way a reader would."""
+    if table == "table1":
+        return pd.read_csv(PAPER / "table1.csv").set_index("Method").loc[method_name, "Avg."]
+    return pd.read_csv(PAPER / "table2.csv").set_index("Task").loc["Avg.", method_name]
 
 
 def test_table1_has_the_papers_shape_and_our_numbers(report_dir):
@@ -94,20 +132,159 @@ def test_success_cells_carry_wilson_intervals(report_dir):
     cells = pd.read_csv(report_dir / "success.csv")
     assert (cells["trials"] == 20).all()
     assert ((cells["ci_low"] <= cells["rate"]) & (cells["rate"] <= cells["ci_high"])).all()
+    assert "pi0_noisy" in set(cells["method"])  # the control is in the long tables, not in Table I/II
 
 
-def test_routing_and_comparison(report_dir):
+def test_averages_carry_an_episode_bootstrap_interval(report_dir):
+    averages = pd.read_csv(report_dir / "averages.csv")
+    assert averages.columns.tolist() == ["method", "avg", "ci_low", "ci_high", "seeds", "episodes"]
+    averages = averages.set_index("method")
+    assert (averages["seeds"] == 2).all() and (averages["episodes"] == 100).all()
+    assert averages.loc["pi0_noisy", "avg"] == pytest.approx(0.2)
+    # 100 episodes at 50%: the interval spans about +-10 points, far wider than the 2-seed spread (0)
+    pi0 = averages.loc["pi0"]
+    assert pi0["ci_low"] < 0.5 < pi0["ci_high"] and pi0["ci_high"] - pi0["ci_low"] > 0.1
+
+
+def test_routing_table_with_oracle_ceilings(report_dir):
     routing = pd.read_csv(report_dir / "routing.csv").set_index("method")
-    assert routing.loc["pamae_pi0", "mean_run_length_chunks"] == 2.0
-    assert routing.loc["pamae_pi0", "PCP"] == 100.0
+    assert routing.columns.tolist() == [
+        "mean_run_length_chunks",
+        "PCP",
+        "chunks",
+        "oracle_run_length",
+        "oracle_pcp",
+        "pcp_pairs",
+        "nmi",
+    ]
+    row = routing.loc["pamae_pi0"]
+    # runs: [0 0][1 1] and [1][0][2][3] -> 8 chunks / 6 runs; the phase runs are 2 long in both
+    assert row["mean_run_length_chunks"] == pytest.approx(8 / 6, abs=1e-3)
+    assert row["oracle_run_length"] == 2.0 and row["oracle_pcp"] == 100.0
+    # phase 0: experts 0 0 1 0 -> 3/4; phase 1: experts 1 1 2 3 -> 2/4
+    assert row["PCP"] == 62.5
+    # pairs (expert // 2): phase 0: 0 0 0 0 -> 1; phase 1: 0 0 1 1 -> 1/2
+    assert row["pcp_pairs"] == 75.0
+    chunks = synthetic_chunks()
+    expected = normalized_mutual_information(chunks["dominant_expert"], chunks["phase"])
+    assert row["nmi"] == pytest.approx(expected, abs=1e-3) and 0 < row["nmi"] < 1
+
+
+def test_comparison_names_no_seed_interval_and_states_the_power(report_dir):
     text = (report_dir / "comparison.md").read_text()
-    assert "| PAMAE(pi0) beats its backbone pi0 | +30.0 |" in text
-    # -R 30% against -S1 and -P at 50%, the same in both seeds: the right direction, but 2 seeds
-    assert (
-        "| -R is the largest drop among the ablations (-S1, the next lowest, minus -R) | +20.0 | "
-        "+20.0 to +20.0 | same direction, untested: 2 training seeds" in text
-    )
     assert "| pi0 | 50.0 / 77.0 |" in text  # ours / the paper's
+    assert "seed-level" not in text and "fine-tune from one shared pretraining" in text
+    assert "Power of the budget: each comparison pairs 100 matched episodes" in text
+    assert f"| {BACKBONE_CLAIM} | +30.0 |" in text
+    assert "| pamae_pi0 | 1.33 | 2.00 | 62.5 | 100.0 | 75.0 |" in text
+
+
+def test_claims_csv_has_the_columns_and_one_row_per_claim(report_dir):
+    claims = pd.read_csv(report_dir / "claims.csv", keep_default_na=False)
+    assert claims.columns.tolist() == CLAIM_COLUMNS
+    assert claims.columns.tolist()[:7] == [
+        "claim",
+        "difference",
+        "ci_low",
+        "ci_high",
+        "p_value",
+        "mde",
+        "verdict",
+    ]
+    assert len(claims) == 9 and claims["claim"].iloc[-1] == POSITIVE_CONTROL.text
+    row = claims.set_index("claim").loc[BACKBONE_CLAIM]
+    assert float(row["difference"]) == 30.0 and row["verdict"] == "supported" and int(row["pairs"]) == 100
+    # the paper's difference is read from its Table I, not typed
+    paper = paper_average("table1", "PAMAE(pi0)") - paper_average("table1", "pi0")
+    assert float(row["paper_difference"]) == pytest.approx(paper, abs=1e-3)
+    # -R 30% against -S1 and -P at 50%, 20 discordant pairs all one way: the claim holds
+    drop = claims[claims["claim"].str.startswith("-R is the largest drop")].iloc[0]
+    assert "(-S1, the next lowest, minus -R)" in drop["claim"] and drop["verdict"] == "supported"
+    paper = paper_average("table2", "-S1") - paper_average("table2", "-R")
+    assert float(drop["paper_difference"]) == pytest.approx(paper, abs=1e-3)
+    # the control: pi0 50% vs pi0_noisy 20%, a 30-point drop, detected; no paper number for it
+    control = claims.set_index("claim").loc[POSITIVE_CONTROL.text]
+    assert float(control["difference"]) == 30.0 and control["verdict"] == "supported"
+    assert control["paper_difference"] == ""
+
+
+def test_a_claim_without_its_methods_is_not_measured(tmp_path):
+    claims = claims_table(synthetic_episodes({"pi0": 0.5, "pamae_pi0": 0.6}), PAPER).set_index("claim")
+    control = claims.loc[POSITIVE_CONTROL.text]
+    assert control["verdict"] == "not measured (a method is missing)"
+    assert control[["difference", "ci_low", "ci_high", "p_value", "mde", "pairs"]].isna().all()
+    assert claims.loc[BACKBONE_CLAIM, "verdict"] != "not measured (a method is missing)"
+
+
+def backbone_verdict(**counts) -> tuple[str, pd.Series]:
+    row = claims_table(matched_episodes("pamae_pi0", "pi0", **counts), PAPER).set_index("claim")
+    return row.loc[BACKBONE_CLAIM, "verdict"], row.loc[BACKBONE_CLAIM]
+
+
+def test_verdict_supported():
+    # 30 of 100 pairs go to PAMAE, none the other way: +30 points, p = 2^-29
+    text, row = backbone_verdict(b=3, c=0, both=2, neither=5)
+    assert text == "supported" and row["difference"] == 30.0 and row["p_value"] == pytest.approx(2**-29)
+
+
+def test_verdict_contradicted():
+    text, row = backbone_verdict(b=0, c=3, both=2, neither=5)
+    assert text == "contradicted (significantly worse)" and row["ci_high"] < 0
+
+
+def test_verdict_untestable_when_the_mde_exceeds_the_claimed_gain():
+    # every pair discordant, half each way: 0 points, and 100 such pairs only detect ~28 points
+    text, row = backbone_verdict(b=5, c=5, both=0, neither=0)
+    claimed = paper_average("table1", "PAMAE(pi0)") - paper_average("table1", "pi0")
+    assert row["difference"] == 0.0 and row["p_value"] == 1.0 and row["mde"] > claimed
+    assert text == f"untestable at this budget (MDE {row['mde']:.1f} pts > claimed {claimed:.1f} pts)"
+
+
+def test_verdict_not_supported_when_the_budget_detects_the_claimed_gain():
+    # 1000 pairs, 2% discordant, a tie: the MDE (~1.3 points) is far below the paper's gain
+    text, row = backbone_verdict(b=1, c=1, both=49, neither=49)
+    assert row["difference"] == 0.0 and row["mde"] < 2
+    assert text == "not supported (the budget detects the claimed gain)"
+
+
+def test_verdict_same_direction_not_significant():
+    # b=20, c=10 over 1000 pairs: +1 point, p = 2 P[Binom(30, 1/2) <= 10] ~ 0.099
+    text, row = backbone_verdict(b=2, c=1, both=47, neither=50)
+    assert row["difference"] == pytest.approx(1.0) and 0.05 < row["p_value"] < 0.1
+    assert text == "same direction, not significant"
+
+
+def comparison(**fields) -> Comparison:
+    base = {"difference": 0.0, "ci_low": -0.1, "ci_high": 0.1, "se": 0.05, "p_value": 1.0, "mde": 0.2}
+    return Comparison(**(base | fields), pairs=100, better_only=5, worse_only=5)
+
+
+def test_verdict_rules_directly():
+    assert verdict(None, 0.09) == "not measured (a method is missing)"
+    # an interval above 0 is not enough without p < 0.05, and the reverse
+    assert (
+        verdict(comparison(difference=0.1, ci_low=0.01, p_value=0.06), 0.3)
+        == "same direction, not significant"
+    )
+    assert verdict(comparison(difference=0.1, ci_low=-0.01, p_value=0.01), 0.3).startswith("same direction")
+    assert verdict(comparison(difference=0.1, ci_low=0.01, p_value=0.01), 0.3) == "supported"
+    assert verdict(comparison(mde=0.2), 0.1, control=True) == (
+        "untestable at this budget (MDE 20.0 pts > designed 10.0 pts)"
+    )
+    assert verdict(comparison(mde=0.05), float("nan")) == "not supported (our difference is <= 0)"
+
+
+def test_the_positive_control_is_judged_against_its_designed_drop():
+    # a 10-point drop at 100 pairs, 10 discordant: significant, so the budget detects it
+    detected = claims_table(matched_episodes("pi0", "pi0_noisy", b=1, c=0, both=4, neither=5), PAPER)
+    assert detected.set_index("claim").loc[POSITIVE_CONTROL.text, "verdict"] == "supported"
+    # all 100 pairs discordant and balanced: the MDE is above the designed 10 points
+    noisy = claims_table(matched_episodes("pi0", "pi0_noisy", b=5, c=5, both=0, neither=0), PAPER)
+    assert (
+        noisy.set_index("claim")
+        .loc[POSITIVE_CONTROL.text, "verdict"]
+        .startswith("untestable at this budget (MDE")
+    )
 
 
 def ablation_episodes(s1: float, route: float, phase: float) -> pd.DataFrame:
@@ -116,33 +293,36 @@ def ablation_episodes(s1: float, route: float, phase: float) -> pd.DataFrame:
 
 
 def test_largest_drop_is_a_paired_test_against_the_next_lowest_ablation():
-    text, result = largest_drop(ablation_episodes(s1=0.4, route=0.3, phase=0.6))
-    assert "(-S1, the next lowest, minus -R)" in text
-    assert result[0] == pytest.approx(0.1) and result[3] == 3
-    assert verdict(result).startswith("supported")
-    _, tie = largest_drop(ablation_episodes(s1=0.3, route=0.3, phase=0.6))
-    assert tie[0] == 0.0 and verdict(tie).startswith("not supported")
-    text, lower = largest_drop(ablation_episodes(s1=0.4, route=0.3, phase=0.2))
-    assert "(-P, the next lowest" in text and verdict(lower).startswith("not supported")
+    episodes = ablation_episodes(s1=0.4, route=0.3, phase=0.6)
+    claim = largest_drop_claim(episodes)
+    assert "(-S1, the next lowest, minus -R)" in claim.text
+    result = paired_comparison(episodes, claim.better, claim.worse)
+    assert result.difference == pytest.approx(0.1) and result.pairs == 150 and result.better_only == 15
+    assert verdict(result, 0.02) == "supported"
+    tie = ablation_episodes(s1=0.3, route=0.3, phase=0.6)
+    claim = largest_drop_claim(tie)
+    tied = paired_comparison(tie, claim.better, claim.worse)
+    assert tied.difference == 0.0 and verdict(tied, 0.02).startswith("untestable")
+    lower = ablation_episodes(s1=0.4, route=0.3, phase=0.2)
+    claim = largest_drop_claim(lower)
+    assert "(-P, the next lowest" in claim.text
+    assert verdict(paired_comparison(lower, claim.better, claim.worse), 0.02) == (
+        "contradicted (significantly worse)"
+    )
 
 
 def test_largest_drop_without_the_ablations_is_not_measured():
-    _, result = largest_drop(synthetic_episodes({"pi0": 0.5}))
-    assert verdict(result).startswith("not measured")
+    claims = claims_table(synthetic_episodes({"pi0": 0.5}), PAPER)
+    drop = claims[claims["claim"].str.startswith("-R is the largest drop")].iloc[0]
+    assert drop["verdict"] == "not measured (a method is missing)"
 
 
-def test_verdicts():
-    assert verdict((0.1, 0.02, 0.2, 5)).startswith("supported")
-    assert verdict((0.1, -0.02, 0.2, 5)).startswith("same direction, not significant")
-    assert verdict((-0.1, -0.2, 0.0, 5)).startswith("not supported")
-    assert verdict(None).startswith("not measured")
-
-
-def test_two_seeds_never_support_a_claim():
-    assert verdict((0.1, 0.02, 0.2, 2)) == (
-        "same direction, untested: 2 training seeds (the bootstrap needs at least 3)"
-    )
-    assert verdict((-0.1, -0.2, -0.05, 2)).startswith("not supported")
+def test_matched_pairs_refuse_different_trial_states():
+    episodes = synthetic_episodes({"pamae_pi0": 0.5, "pi0": 0.5})
+    assert len(matched_pairs(episodes, "pamae_pi0", "pi0")) == 100
+    episodes.loc[episodes["method"] == "pi0", "env_seed"] += 1
+    with pytest.raises(ValueError, match="different env seeds"):
+        matched_pairs(episodes, "pamae_pi0", "pi0")
 
 
 def test_float_noise_in_the_averages_decides_no_verdict():
@@ -153,8 +333,24 @@ def test_float_noise_in_the_averages_decides_no_verdict():
     for (method, task), count in wins.items():
         cell = (episodes["method"] == method) & (episodes["task"] == task)
         episodes.loc[cell, "success"] = episodes.loc[cell, "trial"] < count
-    raw = per_seed_average(episodes, "pamae_pi0") - per_seed_average(episodes, "pi0")
-    assert (raw != 0).all()  # the float noise is really there
-    result = paired_difference(episodes, "pamae_pi0", "pi0")
-    assert result == (0.0, 0.0, 0.0, 2)
-    assert verdict(result).startswith("not supported")
+    rates = episodes.groupby(["method", "task"])["success"].mean().unstack()
+    assert rates.loc["pamae_pi0"].mean() - rates.loc["pi0"].mean() != 0  # the float noise is really there
+    result = paired_comparison(episodes, "pamae_pi0", "pi0")
+    assert result.difference == 0.0
+    assert verdict(result, 0.092).startswith("not supported")
+
+
+def test_claims_are_deterministic_and_ignore_row_order(tmp_path):
+    episodes = synthetic_episodes(FIXTURE_RATES)
+    # give the methods some discordant pairs so the bootstrap has something to resample
+    rng = np.random.default_rng(0)
+    episodes["success"] = episodes["success"] ^ (rng.random(len(episodes)) < 0.2)
+    first = run_report(tmp_path / "a", episodes, synthetic_chunks())
+    again = run_report(tmp_path / "b", episodes, synthetic_chunks())
+    shuffled = episodes.sample(frac=1.0, random_state=1).reset_index(drop=True)
+    reordered = run_report(tmp_path / "c", shuffled, synthetic_chunks())
+    expected = (first / "claims.csv").read_bytes()
+    assert (again / "claims.csv").read_bytes() == expected
+    assert (reordered / "claims.csv").read_bytes() == expected
+    averages = [pd.read_csv(d / "averages.csv").set_index("method").sort_index() for d in (first, reordered)]
+    pd.testing.assert_frame_equal(*averages)

@@ -1,12 +1,11 @@
 """`pamae train`: pretrain / fine-tune runs, checkpoints, resume, context cache, errors."""
 
-import argparse
 import csv
 
 import numpy as np
 import pytest
 import torch
-from _policy_data import make_stores, tiny_config
+from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.data.dataset as dataset_module
 import pamae.train as train
@@ -21,22 +20,7 @@ from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA, load_pretrained
 
 torch.set_num_threads(1)
-
-
-def train_args(config, stage, method, out, demos, labels=None, init=None, *extra):
-    argv = ["--config", str(config), "--stage", stage, "--method", method, "--out", str(out)]
-    argv += ["--demos", *map(str, demos)]
-    if labels:
-        argv += ["--labels", *map(str, labels)]
-    if init:
-        argv += ["--init", str(init)]
-    parser = argparse.ArgumentParser()
-    train.add_arguments(parser)
-    return parser.parse_args(argv + list(extra))
-
-
-def run(*a, **kw):
-    train.run(train_args(*a, **kw))
+run = run_train
 
 
 @pytest.fixture(scope="module")
@@ -156,8 +140,9 @@ def test_resume_reaches_the_uninterrupted_weights(world, stage, monkeypatch):
     assert_same_weights(
         weights(root / f"{stage}_full" / "model.pt"), weights(root / f"{stage}_killed" / "model.pt")
     )
-    full = (root / f"{stage}_full" / "losses.csv").read_text()
-    assert (root / f"{stage}_killed" / "losses.csv").read_text() == full
+    for log in ("losses.csv", "validation.csv"):
+        full = (root / f"{stage}_full" / log).read_text()
+        assert (root / f"{stage}_killed" / log).read_text() == full, log
     if stage == "pretrain":  # and the same command twice gives the same numbers
         assert_same_weights(weights(root / "pre0" / "model.pt"), weights(root / f"{stage}_full" / "model.pt"))
 
@@ -223,7 +208,13 @@ def test_argument_errors_name_the_culprit(world):
         run(config, "finetune", "pamae_pi05", root / "e5", demos, labels, init)
     with pytest.raises(ValueError, match="expected a pretraining checkpoint"):
         run(config, "finetune", "pi0", root / "e6", demos, labels, root / "ft_pi0" / "model.pt")
-    assert not any((root / f"e{i}").exists() for i in range(1, 7))
+    with pytest.raises(ValueError, match="pi0_noisy is a positive control of 'pi0': it is never trained"):
+        run(config, "finetune", "pi0_noisy", root / "e7", demos, labels, init)
+    with pytest.raises(ValueError, match="--holdout-episodes must be >= 0"):
+        run(config, "pretrain", "pi0", root / "e8", demos, None, None, "--holdout-episodes", "-1")
+    with pytest.raises(ValueError, match="too few to hold out 3"):
+        run(config, "pretrain", "pi0", root / "e9", demos, None, None, "--holdout-episodes", "3")
+    assert not any((root / f"e{i}").exists() for i in range(1, 8))
 
 
 @pytest.mark.parametrize("method", ["pretrain", "pamae_pi0"])

@@ -25,11 +25,12 @@ REPORT_FILES = (
     "routing.csv",
     "success.csv",
     "averages.csv",
+    "claims.csv",
     "comparison.md",
     "params.csv",
     "data_summary.csv",
 )
-FIGURES = ("tasks.png", "success.png", "expert_usage.png", "training_curves.png")
+FIGURES = ("tasks.png", "success.png", "expert_usage.png", "training_curves.png", "validation_curves.png")
 
 
 def override(workdir: Path, name: str, text: str) -> str:
@@ -88,9 +89,21 @@ def test_smoke_data_covers_every_task(smoke_run):
     shares = summary[["phase0_share", "phase1_share", "phase2_share"]].sum(axis=1)
     assert ((shares - 1.0).abs() < 1e-3).all()  # the CSV keeps 4 decimals
     for task in TASK_IDS:
-        rendered = read_store(smoke_run / "results" / "smoke" / "rendered" / task)
-        assert rendered.has_images and rendered.info["image_size"] == 32
-        assert (smoke_run / "results" / "smoke" / "logs" / "collect" / f"{task}.log").is_file()
+        for split in ("rendered", "pretrain_rendered"):  # fine-tuning demos, and the pretraining split
+            rendered = read_store(smoke_run / "results" / "smoke" / split / task)
+            assert rendered.has_images and rendered.info["image_size"] == 32
+        assert (smoke_run / "results" / "smoke" / "logs" / "collect" / "demos" / f"{task}.log").is_file()
+    pretrain_seeds = read_store(smoke_run / "results" / "smoke" / "pretrain_demos" / "drawer_cycle").episodes
+    assert pretrain_seeds["seed"].min() >= 500000  # disjoint from the fine-tuning demos (seeds 0..)
+
+
+def test_validation_loss_is_reported_for_every_trained_method(smoke_run):
+    validation = pd.read_csv(smoke_run / "reports" / "validation.csv")
+    assert list(validation.columns[:5]) == ["method", "task", "val_fm", "ci_low", "ci_high"]
+    assert "pi0_noisy" not in set(validation["method"])  # a control is not trained
+    assert len(set(validation["method"])) == 9 and set(validation["task"]) == {*TASK_IDS, "all"}
+    assert (validation["val_fm"] > 0).all()
+    assert (validation["ci_low"] <= validation["val_fm"] * (1 + 1e-9)).all()  # up to float rounding
 
 
 def test_smoke_reports_have_the_papers_shape(smoke_run):

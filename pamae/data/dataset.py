@@ -9,7 +9,8 @@ DataLoader uses it when present), which is what the training loop calls.
 Per frame t (frame t holds the observation before action t):
     actions      a_t .. a_{t+H-1} (H, 7), the last action repeated past the episode end,
     action_mask  (H,) False on those repeated steps,
-    phi          [g_t, g_t - g_{t-1}, ||a_{t-1}||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0),
+    phi          [g_t, g_t - g_{t-1}, ||a_{t-1}[:6]||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0;
+                 raw; why the arm-only norm: models/phase.py; standardized in models/vla.py),
     phase        y_t from the label file (-1 when no labels were given),
     progress     t / (T - 1); first_index / future_index: global index of frame 0 and of
                  frame min(t + H, T - 1) of the same episode, future_progress the latter's
@@ -110,6 +111,7 @@ class DemoSource:
     fingerprint: str
     start: int  # global index of the store's first frame
     stop: int
+    task: str = ""  # the store's task id (meta/info.json `task`)
 
 
 class DemoData:
@@ -151,7 +153,13 @@ class DemoData:
                 read_labels(label_files[k], frames) if label_files is not None else np.full(len(frames), -1)
             )
             self.sources.append(
-                DemoSource(str(root), store_fingerprint(Path(root)), start, start + len(frames))
+                DemoSource(
+                    str(root),
+                    store_fingerprint(Path(root)),
+                    start,
+                    start + len(frames),
+                    str(store.info.get("task", "")),
+                )
             )
             start += len(frames)
             episode_parts.append(frames.groupby("global_episode", sort=True).size().to_numpy())
@@ -185,8 +193,36 @@ class DemoData:
     def has_labels(self) -> bool:
         return bool((self.phase >= 0).all())
 
-    def t95(self) -> float:
-        return length_t95(self.lengths.numpy())
+    def t95(self, episodes: torch.Tensor | None = None) -> float:
+        """T95 of the episode lengths (of the episodes where the bool mask `episodes` is True)."""
+        lengths = self.lengths if episodes is None else self.lengths[episodes]
+        return length_t95(lengths.numpy())
+
+    def holdout(self, per_store: int) -> torch.Tensor:
+        """Bool mask over episodes: True for the last `per_store` episodes (by episode_index) of
+        every store, the held-out validation episodes that training never sees."""
+        held = torch.zeros(len(self.lengths), dtype=torch.bool)
+        if per_store <= 0:
+            return held
+        for source in self.sources:
+            episodes = torch.unique(self.episode[source.start : source.stop])
+            if len(episodes) <= per_store:
+                raise ValueError(
+                    f"store {source.root} has {len(episodes)} episodes: too few to hold out {per_store} "
+                    "for validation and still train (scales.<S>.train.validation_episodes)"
+                )
+            held[episodes[-per_store:]] = True
+        return held
+
+    def task_of(self, index: torch.Tensor) -> list[str]:
+        """Task id of each global frame index (from its store)."""
+        starts = torch.tensor([source.start for source in self.sources])
+        which = torch.searchsorted(starts, index, right=True) - 1
+        return [self.sources[k].task for k in which.tolist()]
+
+    def frames_of(self, episodes: torch.Tensor) -> torch.Tensor:
+        """Global indices of the frames of the episodes where the bool mask is True."""
+        return torch.nonzero(episodes[self.episode], as_tuple=True)[0]
 
     def phi(self, t95: float) -> torch.Tensor:
         """phi_t for every frame, episode by episode."""
@@ -202,17 +238,28 @@ class DemoData:
 
 
 class FrameDataset(Dataset):
-    """One item per frame (pretraining)."""
+    """One item per frame (pretraining); `episodes` (bool per episode) limits the items to
+    those episodes' frames (the training split), while `frames` still serves any frame."""
 
-    def __init__(self, data: DemoData, tokenizer: WordTokenizer, horizon: int, max_tokens: int, t95: float):
+    def __init__(
+        self,
+        data: DemoData,
+        tokenizer: WordTokenizer,
+        horizon: int,
+        max_tokens: int,
+        t95: float,
+        episodes: torch.Tensor | None = None,
+    ):
         self.data = data
         self.horizon = horizon
         self.episode_tokens = data.tokens(tokenizer, max_tokens)
         self.phi = data.phi(t95)
         self.episode_stop = data.episode_start + data.lengths
+        self.episodes = torch.ones(len(data.lengths), dtype=torch.bool) if episodes is None else episodes
+        self.items = data.frames_of(self.episodes)
 
     def __len__(self) -> int:
-        return self.data.num_frames
+        return len(self.items)
 
     def frames(self, index: torch.Tensor, images: bool = True) -> dict[str, torch.Tensor]:
         """A batch of frames by global index (B,)."""
@@ -241,7 +288,7 @@ class FrameDataset(Dataset):
         return batch
 
     def __getitems__(self, ids: list[int]) -> dict[str, torch.Tensor]:
-        return self.frames(torch.as_tensor(ids, dtype=torch.long))
+        return self.frames(self.items[torch.as_tensor(ids, dtype=torch.long)])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.__getitems__([i]).items()}
@@ -250,9 +297,9 @@ class FrameDataset(Dataset):
 class PairDataset(FrameDataset):
     """One item per adjacent pair (t-1, t) of one episode (fine-tuning): keys 'prev', 'cur'."""
 
-    def __init__(self, data: DemoData, tokenizer: WordTokenizer, horizon: int, max_tokens: int, t95: float):
-        super().__init__(data, tokenizer, horizon, max_tokens, t95)
-        self.current = torch.nonzero(data.frame >= 1, as_tuple=True)[0]
+    def __init__(self, *args, **kwargs):  # FrameDataset's arguments
+        super().__init__(*args, **kwargs)
+        self.current = self.items[self.data.frame[self.items] >= 1]
 
     def __len__(self) -> int:
         return len(self.current)

@@ -15,6 +15,24 @@ ACTION_DIM = 7
 NUM_PHASES = 3
 
 
+def check_prior_masses(experts: int, primary: float, secondary: float) -> None:
+    """The phase priors p^(y) (pamae.phase_priors) fit: M >= 6, 0 < secondary < primary,
+    primary + secondary < 1, and the share (1 - primary - secondary) / (M - 2) of every other
+    expert below primary, so that expert m y is the unique argmax of row y."""
+    if experts < 2 * NUM_PHASES:
+        raise ValueError(
+            f"phase priors need at least {2 * NUM_PHASES} experts (a primary and a secondary per phase), "
+            f"got experts={experts}"
+        )
+    rest = (1.0 - primary - secondary) / (experts - 2)
+    if not (0.0 < secondary < primary and primary + secondary < 1.0 and rest < primary):
+        raise ValueError(
+            f"phase prior masses do not fit: prior_primary={primary}, prior_secondary={secondary} "
+            f"with experts={experts} (need 0 < prior_secondary < prior_primary, "
+            f"prior_primary + prior_secondary < 1, and the other experts' share {rest:.4g} < prior_primary)"
+        )
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     width: int
@@ -61,7 +79,8 @@ class MethodConfig:
     top_k: int = 3
     param_ratio: float = 1.5
     upcycle_noise: float = 0.01
-    prior_eps: float = 0.1
+    prior_primary: float = 0.6  # p^(y) on expert m y (one primary expert per phase)
+    prior_secondary: float = 0.3  # p^(y) on expert m y + 1; the other M - 2 share the rest
     lambda_b1: float = 0.0
     lambda_phase: float = 0.0
     lambda_route: float = 0.0
@@ -71,6 +90,13 @@ class MethodConfig:
     lambda_progress: float = 0.0
     lambda_forward: float = 0.0
     guidance_scale: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind == "pamae":  # fail when the config is read, not at the first Stage-2 step
+            try:
+                check_prior_masses(self.experts, self.prior_primary, self.prior_secondary)
+            except ValueError as err:
+                raise ValueError(f"methods.{self.name}: {err}") from None
 
     @classmethod
     def from_config(cls, config: dict, name: str) -> MethodConfig:

@@ -69,7 +69,7 @@ def finetune_loss(
     if method.kind in ("pamae", "labeled"):
         terms["phase"] = phase_loss(out.phase_logits, frames["phase"])
     if method.kind == "pamae":
-        priors = phase_priors(method.experts, method.prior_eps)
+        priors = phase_priors(method.experts, method.prior_primary, method.prior_secondary)  # p^(y)
         terms["route"] = route_loss(out.pi, priors[frames["phase"]])
         terms["smooth"] = smooth_loss(out.pi[b:], out.pi[:b])
         terms["lb"] = load_balance_loss(out.pi)

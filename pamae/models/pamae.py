@@ -10,7 +10,14 @@
 
 Losses (one function each): L_phase = CE(p^phase, y), L_route = KL(pi || p^(y)),
 L_smooth = ||pi_t - pi_{t-1}||^2 over adjacent frames, L_lb = KL(mean_batch pi || u);
-L_fm lives in flow.py. Phase priors p^(y): experts {2y, 2y+1} share 1 - eps, the rest eps.
+L_fm lives in flow.py. Phase priors p^(y): one primary expert per phase, prior_primary (0.6)
+on expert 2y, prior_secondary (0.3) on 2y + 1, the other M - 2 share the rest (DESIGN.md §7;
+equal mass on the pair made the dominant expert a coin flip between 2y and 2y + 1).
+phi reaches r already standardized with the training-set mean and std (VLA.condition).
+
+Diagnostics: `forced_experts` replaces the top-k by a fixed expert set (does a phase's chunk
+fit worse with another phase's experts?); `expert_divergence` measures how different the
+experts' velocities are.
 
 Choice the paper leaves open: h_t enters r through a trainable projection P of its pooled
 vector. The backbone is frozen, so without P the routing feature would have no trainable
@@ -26,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig
+from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig, check_prior_masses
 from pamae.models.expert import ActionTrunk, Conditioning, DenseExpert, ExpertOutput, PhaseHead
 from pamae.models.phase import PHI_DIM
 
@@ -91,6 +98,15 @@ def top_k_routing(pi: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]
     return sparse, ids
 
 
+def forced_routing(pi: torch.Tensor, experts: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The diagnostic replacement of top-k: pi~ = pi renormalized over the given experts (same ids
+    for every row), zeros elsewhere. Returns (pi~ (B, M), ids (B, len(experts)))."""
+    ids = torch.tensor(experts, dtype=torch.long, device=pi.device).expand(pi.shape[0], -1)
+    values = pi.gather(-1, ids)
+    sparse = torch.zeros_like(pi).scatter(-1, ids, values / values.sum(-1, keepdim=True))
+    return sparse, ids
+
+
 def combine_experts(
     experts: nn.ModuleList, q: torch.Tensor, pi_sparse: torch.Tensor, ids: torch.Tensor, sparse: bool = True
 ) -> torch.Tensor:
@@ -135,6 +151,8 @@ class PamaeExpert(nn.Module):
         w = cfg.expert_width
         self.top_k = top_k
         self.sparse_dispatch = True
+        # diagnostic: when set, these expert ids replace the top-k selection (see force_experts)
+        self.forced_experts: tuple[int, ...] | None = None
         self.trunk = ActionTrunk(variant, cfg)
         trunk_params = sum(p.numel() for p in self.trunk.parameters())
         self.hidden = expert_hidden_size(
@@ -157,11 +175,26 @@ class PamaeExpert(nn.Module):
                 b + scale * torch.randn(b.shape, generator=generator),
             )
 
+    def force_experts(self, ids: list[int] | tuple[int, ...] | None) -> None:
+        """Route every row to these experts (router weights renormalized over them) instead of the
+        top-k; None restores top-k routing. A diagnostic: the training objective never sets it."""
+        if ids is None:
+            self.forced_experts = None
+            return
+        ids = tuple(int(i) for i in ids)
+        experts = len(self.experts)
+        if not ids or len(set(ids)) != len(ids) or not all(0 <= i < experts for i in ids):
+            raise ValueError(f"forced experts must be distinct ids in [0, {experts - 1}], got {list(ids)}")
+        self.forced_experts = ids
+
     def forward(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning) -> ExpertOutput:
         q = self.trunk(z, tau, cond)
-        r = self.router.routing_feature(cond.pooled, cond.phi, tau)
+        r = self.router.routing_feature(cond.pooled, cond.phi, tau)  # phi already standardized
         pi = self.router(r)
-        pi_sparse, ids = top_k_routing(pi, self.top_k)
+        if self.forced_experts is None:
+            pi_sparse, ids = top_k_routing(pi, self.top_k)
+        else:
+            pi_sparse, ids = forced_routing(pi, self.forced_experts)
         velocity = combine_experts(self.experts, q, pi_sparse, ids, sparse=self.sparse_dispatch)
         phase_logits = self.phase_head(r) if self.training else None  # training-only head
         return ExpertOutput(velocity, pi=pi, pi_sparse=pi_sparse, topk=ids, phase_logits=phase_logits)
@@ -170,18 +203,19 @@ class PamaeExpert(nn.Module):
 # ----- priors and auxiliary losses (Sec. III-C) -------------------------------------------------
 
 
-def phase_priors(experts: int, eps: float) -> torch.Tensor:
-    """p^(y) for y = 0, 1, 2 as rows of a (3, M) matrix.
+def phase_priors(experts: int, primary: float, secondary: float) -> torch.Tensor:
+    """p^(y) for y = 0, 1, 2 as rows of a (3, M) matrix: one primary expert per phase.
 
-    Phase y owns experts {m y, ..., m y + m - 1} with m = M // 3 (M = 6: {2y, 2y + 1}); they
-    share 1 - eps equally, the other M - m experts share eps equally.
+    With m = M // 3 (M = 6: m = 2), row y puts `primary` on expert m y, `secondary` on m y + 1
+    and shares 1 - primary - secondary equally among the other M - 2 experts, so expert m y is
+    the unique argmax of row y. ValueError when M < 6 or the masses do not fit.
     """
+    check_prior_masses(experts, primary, secondary)
     m = experts // NUM_PHASES
-    if m < 1:
-        raise ValueError(f"need at least {NUM_PHASES} experts for phase priors, got {experts}")
-    priors = torch.full((NUM_PHASES, experts), eps / (experts - m))
+    priors = torch.full((NUM_PHASES, experts), (1.0 - primary - secondary) / (experts - 2))
     for y in range(NUM_PHASES):
-        priors[y, m * y : m * (y + 1)] = (1.0 - eps) / m
+        priors[y, m * y] = primary
+        priors[y, m * y + 1] = secondary
     return priors
 
 
@@ -204,3 +238,25 @@ def load_balance_loss(pi: torch.Tensor) -> torch.Tensor:
     """L_lb = KL(pi_bar || u), pi_bar = batch mean of pi, u uniform = sum_i pi_bar_i log(M pi_bar_i)."""
     pi_bar = pi.mean(0)
     return (pi_bar * (pi_bar.clamp_min(1e-12).log() + math.log(pi.shape[-1]))).sum()
+
+
+# ----- diagnostics ------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def expert_divergence(
+    action_module: PamaeExpert, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning
+) -> float:
+    """How different the experts are: the mean over rows and expert pairs i < j of
+    ||e_i(q) - e_j(q)||_2, divided by the mean over rows and experts of ||e_i(q)||_2, with
+    q = f_shared(z^tau, h_t) and the norm over the whole (H, 7) chunk. 0 for identical experts.
+    """
+    q = action_module.trunk(z, tau, cond)
+    e = torch.stack([expert(q).flatten(1) for expert in action_module.experts], dim=1)  # (B, M, H*7)
+    m = e.shape[1]
+    if m < 2:
+        return 0.0
+    i, j = torch.triu_indices(m, m, offset=1)
+    mean_gap = (e[:, i] - e[:, j]).norm(dim=-1).mean()  # exact differences, not cdist's matmul form
+    scale = e.norm(dim=-1).mean()
+    return float(mean_gap / scale.clamp_min(1e-12))

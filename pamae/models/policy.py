@@ -23,6 +23,11 @@ Returns:
         "tau"     (N,)    flow time of each step
     The dominant expert of a chunk is argmax(routing["weights"].mean(0)).
 No phase labels are used at inference. ProgressVLA remembers h_0 from the t = 0 call.
+The raw phi_t computed here is standardized inside the model (VLA.condition), as in training.
+
+Diagnostic: `load_policy(ckpt, force_experts=[4, 5])` routes every flow step of a PAMAE policy
+to those experts (router weights renormalized over them) instead of its top-k; "topk" then
+holds the forced ids.
 """
 
 from __future__ import annotations
@@ -35,17 +40,28 @@ import torch
 from pamae.models.backbone import pool_context
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 from pamae.models.config import ACTION_DIM
+from pamae.models.pamae import PamaeExpert
 from pamae.models.phase import gripper_opening, phi_step
 
 
 class Policy:
     needs_images = True
 
-    def __init__(self, checkpoint: dict, source: str = "checkpoint"):
+    def __init__(self, checkpoint: dict, source: str = "checkpoint", force_experts: list[int] | None = None):
         if checkpoint.get("stage") not in ("pretrain", "finetune"):
             raise CheckpointError(f"{source}: unknown training stage {checkpoint.get('stage')!r}")
         self.model, self.normalizer, self.tokenizer = model_from_checkpoint(checkpoint)
         self.method = self.model.method
+        if force_experts is not None:
+            if not isinstance(self.model.action, PamaeExpert):
+                raise ValueError(
+                    f"{source}: force_experts needs a PAMAE policy; method {self.method.name} "
+                    f"is kind {self.method.kind!r}, which has no experts"
+                )
+            try:
+                self.model.action.force_experts(force_experts)
+            except ValueError as err:
+                raise ValueError(f"{source}: method {self.method.name}: {err}") from None
         self.t95 = float(checkpoint["t95"])
         self.image_size = int(checkpoint["image_size"])
         self.horizon = self.model.cfg.horizon
@@ -117,6 +133,7 @@ class Policy:
         return actions, routing
 
 
-def load_policy(checkpoint_path: str | Path) -> Policy:
-    """A ready-to-run policy from a training checkpoint (pretrain or fine-tune)."""
-    return Policy(load_checkpoint(Path(checkpoint_path)), source=str(checkpoint_path))
+def load_policy(checkpoint_path: str | Path, force_experts: list[int] | None = None) -> Policy:
+    """A ready-to-run policy from a training checkpoint (pretrain or fine-tune); `force_experts`
+    (PAMAE only) replaces the top-k by those expert ids (a diagnostic)."""
+    return Policy(load_checkpoint(Path(checkpoint_path)), str(checkpoint_path), force_experts)

@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.controls import trained_methods
 from pamae.models.config import MethodConfig, ModelConfig
 from pamae.models.vla import VLA
 
@@ -24,7 +25,7 @@ def count(module: torch.nn.Module, trainable_only: bool = False) -> int:
 
 def summary_rows(config: dict, scale: str, vocab: int) -> list[dict]:
     cfg = ModelConfig.from_config(config, scale)
-    methods = [MethodConfig.from_config(config, name) for name in config["methods"]]
+    methods = [MethodConfig.from_config(config, name) for name in trained_methods(config)]  # no controls
     dense = {b: count(VLA(MethodConfig.backbone_only(b), cfg, vocab).action) for b in ("pi0", "pi05")}
     rows = []
     for method in methods:

@@ -1,8 +1,16 @@
 """A flow-matching VLA = backbone f_enc + one action module (dense, labeled, progress or PAMAE).
 
 `VLA.encode` gives the context h_t (cacheable: the backbone is frozen in fine-tuning),
-`VLA.condition` packs it with state and phi, `VLA.velocity` is v_theta, `VLA.sample` runs the
-Euler integration of flow.py and returns the router output of every flow step.
+`VLA.condition` packs it with state and the standardized phi, `VLA.velocity` is v_theta,
+`VLA.sample` runs the Euler integration of flow.py and returns the router output of every flow
+step.
+
+phi standardization: the raw phi_t (phase.py) has columns of very different size (dg_t is
+~0.06), so `VLA.condition` replaces it by (phi_t - mean) / std with the training set's mean and
+std, held in the buffers `phi_mean`, `phi_std` (defaults 0 and 1: the identity). Training
+(objective.py) and inference (policy.py) both go through `condition`, and being buffers they
+are saved in state_dict(), so every checkpoint carries them. Fine-tuning sets them once with
+`fit_phi_standardization`; pretraining keeps the identity (the dense expert ignores phi).
 """
 
 from __future__ import annotations
@@ -15,7 +23,10 @@ from pamae.models.config import MethodConfig, ModelConfig
 from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput, LabeledExpert
 from pamae.models.flow import sample
 from pamae.models.pamae import PamaeExpert
+from pamae.models.phase import PHI_DIM
 from pamae.models.progress import ProgressExpert
+
+PHI_STD_FLOOR = 1e-3  # phi's columns are O(1); a (near-)constant column is amplified at most 1000x
 
 
 def build_action_module(method: MethodConfig, cfg: ModelConfig) -> nn.Module:
@@ -37,6 +48,8 @@ class VLA(nn.Module):
         self.cfg = cfg
         self.backbone = Backbone(method.backbone, vocab_size, cfg)
         self.action = build_action_module(method, cfg)
+        self.register_buffer("phi_mean", torch.zeros(PHI_DIM))  # training-set mean of phi_t
+        self.register_buffer("phi_std", torch.ones(PHI_DIM))  # and its std (floored)
 
     def encode(
         self, images: torch.Tensor, tokens: torch.Tensor, state: torch.Tensor
@@ -44,10 +57,12 @@ class VLA(nn.Module):
         """h_t = f_enc(o_t, l, s_t) with its token mask; state is normalized."""
         return self.backbone(images, tokens, state)
 
-    @staticmethod
     def condition(
-        context: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, phi: torch.Tensor
+        self, context: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, phi: torch.Tensor
     ) -> Conditioning:
+        """Conditioning from h_t, normalized s_t and the raw phi_t (B, 4), which is standardized
+        here, the one place both training and inference pass: (phi_t - mean) / std."""
+        phi = (phi - self.phi_mean) / self.phi_std
         return Conditioning(context, mask, state, phi, pool_context(context, mask))
 
     def velocity(
@@ -87,6 +102,17 @@ class VLA(nn.Module):
         return self
 
 
+@torch.no_grad()
+def fit_phi_standardization(model: VLA, phi_frames: torch.Tensor) -> None:
+    """Set the model's phi standardization from the training frames' raw phi (N, 4): per-column
+    mean and (population) std, the std floored at PHI_STD_FLOOR so a constant column stays finite."""
+    phi = torch.as_tensor(phi_frames, dtype=torch.float64)
+    if phi.ndim != 2 or phi.shape[1] != PHI_DIM or phi.shape[0] == 0:
+        raise ValueError(f"phi standardization needs (N, {PHI_DIM}) frames, N > 0; got {tuple(phi.shape)}")
+    model.phi_mean.copy_(phi.mean(0))
+    model.phi_std.copy_(phi.std(0, correction=0).clamp_min(PHI_STD_FLOOR))
+
+
 def load_pretrained(
     model: VLA, pretrained: dict[str, torch.Tensor], noise: float, generator: torch.Generator
 ) -> None:
@@ -94,6 +120,7 @@ def load_pretrained(
 
     Dense-based modules take the dense weights and keep their new heads' init; PAMAE copies the
     trunk and upcycles the output projection into its experts (pamae.PamaeExpert.upcycle).
+    The pretraining phi standardization (the identity) is not copied: fine-tuning fits its own.
     """
     backbone = {k.removeprefix("backbone."): v for k, v in pretrained.items() if k.startswith("backbone.")}
     model.backbone.load_state_dict(backbone)

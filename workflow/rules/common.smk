@@ -6,6 +6,7 @@ import yaml
 
 sys.path.insert(0, workflow.basedir)
 
+from pamae import controls  # noqa: E402
 from pamae.config import ConfigError, validate_config  # noqa: E402
 
 try:
@@ -41,15 +42,33 @@ def task_code(*extra):
 MODEL_CODE = [f"models/{p.name}" for p in sorted((REPO / "pamae" / "models").glob("*.py"))]
 # models/policy.py is the inference API: evaluation runs it, training does not
 TRAIN_CODE = code(
-    "train.py", "config.py", "data/dataset.py", "data/tokenizer.py", *(p for p in MODEL_CODE if p != "models/policy.py")
+    "train.py",
+    "validation.py",
+    "config.py",
+    "data/dataset.py",
+    "data/tokenizer.py",
+    "data/store.py",
+    *(p for p in MODEL_CODE if p != "models/policy.py"),
 )
-EVAL_CODE = code("eval.py", "data/labels.py", *dict.fromkeys([*MODEL_CODE, *TASK_CODE]))
+EVAL_CODE = code("eval.py", "controls.py", "data/labels.py", *dict.fromkeys([*MODEL_CODE, *TASK_CODE]))
+# every method is evaluated and reported; the positive controls (kind control) are never trained
 METHODS = list(config["methods"])
+TRAINED_METHODS = controls.trained_methods(config)
 SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
 
 def backbone_of(method):
     return config["methods"][method]["backbone"]
+
+
+def policy_method(method):
+    """The method whose fine-tuned checkpoint `method` evaluates: `of` for a control, else itself."""
+    return controls.policy_method(config, method)
+
+
+def action_noise(method):
+    """Std of the noise on executed arm actions: a control's action_noise, 0 for other methods."""
+    return controls.action_noise(config, method)
 
 
 def as_json(value):
@@ -71,3 +90,16 @@ def eval_outputs(suffix):
     return expand(
         f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{suffix}", method=METHODS, seed=SEEDS, task=TASKS
     )
+
+
+# Two demo splits: `demos` (fine-tuning and validation; scales.<S>.data) and, when
+# scales.<S>.data.pretrain is set, `pretrain_demos`, a disjoint and broader split that only
+# pretraining reads (the stand-in for pi0's broad pretraining data).
+DEMO_SPLITS = {"demos": SCALE_CFG["data"], "pretrain_demos": SCALE_CFG["data"].get("pretrain")}
+
+
+def split_settings(wildcards):
+    settings = DEMO_SPLITS[wildcards.split]
+    if settings is None:
+        raise WorkflowError(f"scales.{SCALE}.data.pretrain is not set: there is no pretraining split")
+    return settings

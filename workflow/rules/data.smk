@@ -5,18 +5,20 @@ rule collect:
     input:
         task_code("tasks/rollout.py", "data/collect.py", "data/store.py"),
     output:
-        directory(f"{RESULTS}/demos/{{task}}"),
+        directory(f"{RESULTS}/{{split}}/{{task}}"),
+    wildcard_constraints:
+        split="demos|pretrain_demos",
     params:
-        episodes=SCALE_CFG["data"]["demos_per_task"],
-        seed=SCALE_CFG["data"]["demo_seed_start"],
-        max_attempts=int(SCALE_CFG["data"]["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
-        randomization=RANDOMIZATION,
+        episodes=lambda w: split_settings(w)["demos_per_task"],
+        seed=lambda w: split_settings(w)["demo_seed_start"],
+        max_attempts=lambda w: int(split_settings(w)["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
+        randomization=lambda w: split_settings(w).get("randomization", 1.0),
     conda:
         CONDA_ENV
     benchmark:
-        f"{RESULTS}/benchmarks/collect/{{task}}.tsv"
+        f"{RESULTS}/benchmarks/collect/{{split}}/{{task}}.tsv"
     log:
-        f"{RESULTS}/logs/collect/{{task}}.log",
+        f"{RESULTS}/logs/collect/{{split}}/{{task}}.log",
     shell:
         "pamae collect --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
         " --max-attempts {params.max_attempts} --randomization {params.randomization}"
@@ -25,18 +27,20 @@ rule collect:
 
 rule render:
     input:
-        demos=f"{RESULTS}/demos/{{task}}",
+        demos=lambda w: f"{RESULTS}/{w.rendered.replace('rendered', 'demos')}/{w.task}",
         code=task_code("data/render.py", "data/store.py"),
     output:
-        directory(f"{RESULTS}/rendered/{{task}}"),
+        directory(f"{RESULTS}/{{rendered}}/{{task}}"),
+    wildcard_constraints:
+        rendered="rendered|pretrain_rendered",
     params:
         size=SCALE_CFG["data"]["image_size"],
     conda:
         CONDA_ENV
     benchmark:
-        f"{RESULTS}/benchmarks/render/{{task}}.tsv"
+        f"{RESULTS}/benchmarks/render/{{rendered}}/{{task}}.tsv"
     log:
-        f"{RESULTS}/logs/render/{{task}}.log",
+        f"{RESULTS}/logs/render/{{rendered}}/{{task}}.log",
     shell:
         "pamae render --demos {input.demos} --out {output} --size {params.size} --overwrite > {log} 2>&1"
 

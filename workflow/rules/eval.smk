@@ -1,9 +1,10 @@
-# Seeded closed-loop rollouts: every method x seed x task on the same trial states.
+# Seeded closed-loop rollouts: every method x seed x task on the same trial states. A positive
+# control (kind control) evaluates the checkpoint of the method it is `of`, with action noise.
 
 
 rule evaluate:
     input:
-        train=f"{RESULTS}/methods/{{method}}/seed{{seed}}/train",
+        train=lambda w: f"{RESULTS}/methods/{policy_method(w.method)}/seed{w.seed}/train",
         code=EVAL_CODE,
     output:
         episodes=f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}.parquet",
@@ -17,6 +18,7 @@ rule evaluate:
         seed_start=config["eval_seed_start"],
         randomization=RANDOMIZATION,
         labels=config["phase_labels"],
+        action_noise=lambda w: action_noise(w.method),
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
@@ -27,7 +29,7 @@ rule evaluate:
         "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
         " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
         " --eval-seed-start {params.seed_start} --randomization {params.randomization} --delta-g {params.labels[delta_g]}"
-        " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
+        " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]} --action-noise {params.action_noise}"
         " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
 
 

@@ -6,7 +6,9 @@ rule report:
         episodes=eval_outputs(".parquet"),
         routing=eval_outputs(".routing.parquet"),
         summaries=expand(f"{RESULTS}/methods/{{method}}/summary.csv", method=METHODS),
-        paper=[str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv")],
+        paper=[
+            str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv", "routing.csv")
+        ],
         code=code("report.py", "metrics.py"),
     output:
         table1="reports/table1.csv",
@@ -14,6 +16,7 @@ rule report:
         routing="reports/routing.csv",
         success="reports/success.csv",
         averages="reports/averages.csv",
+        claims="reports/claims.csv",
         comparison="reports/comparison.md",
     params:
         scale=SCALE,
@@ -48,7 +51,7 @@ rule figures:
     input:
         success="reports/success.csv",
         routing=eval_outputs(".routing.parquet"),
-        losses=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=METHODS, seed=SEEDS),
+        losses=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
         code=code("figures.py", "report.py", "metrics.py"),
     output:
         success="reports/figures/success.png",

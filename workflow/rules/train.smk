@@ -1,11 +1,15 @@
-# Policies: pretrain each backbone once per scale (multi-task, all demos, L_fm only, so phase
-# labels are not an input; it also writes the frozen backbone's per-frame context cache), then
-# fine-tune every method x seed from it.
+# Policies: pretrain each backbone once per scale (multi-task, L_fm only, so phase labels are
+# not an input), then fine-tune every method x seed from it with the backbone frozen.
+# Pretraining reads the broad pretraining split when scales.<S>.data.pretrain is set (it is
+# disjoint from the fine-tuning demos, so nothing is held out of it); otherwise the fine-tuning
+# demos minus their validation episodes. Fine-tuning writes validation L_fm along the run.
+PRETRAIN_SPLIT = "pretrain_rendered" if SCALE_CFG["data"].get("pretrain") else "rendered"
+PRETRAIN_HOLDOUT = "--holdout-episodes 0" if PRETRAIN_SPLIT == "pretrain_rendered" else ""
 
 
 rule pretrain:
     input:
-        demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
+        demos=expand(f"{RESULTS}/{PRETRAIN_SPLIT}/{{task}}", task=TASKS),
         code=TRAIN_CODE,
     output:
         directory(f"{RESULTS}/pretrain/{{backbone}}"),
@@ -16,6 +20,7 @@ rule pretrain:
         scale=SCALE,
         settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
         seed=config["seed"],
+        holdout=PRETRAIN_HOLDOUT,
     benchmark:
         f"{RESULTS}/benchmarks/pretrain/{{backbone}}.tsv"
     log:
@@ -24,7 +29,7 @@ rule pretrain:
         CONDA_ENV
     shell:
         "pamae train --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
-        " --scale {params.scale} --demos {input.demos} --out {output} --overwrite"
+        " --scale {params.scale} --demos {input.demos} --out {output} --overwrite {params.holdout}"
         " > {log} 2>&1"
 
 
@@ -36,6 +41,8 @@ rule finetune:
         code=TRAIN_CODE,
     output:
         directory(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train"),
+    wildcard_constraints:
+        method="|".join(TRAINED_METHODS),  # a positive control is never fine-tuned
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,

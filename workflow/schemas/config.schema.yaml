@@ -14,6 +14,15 @@ $defs:
       max_attempts_factor: {type: number, minimum: 1}
       image_size: {type: integer, minimum: 16, maximum: 1024}
       randomization: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      # a disjoint, broader demo split for pretraining only (absent: pretrain on the fine-tuning demos)
+      pretrain:
+        type: object
+        additionalProperties: false
+        required: [demos_per_task, demo_seed_start, randomization]
+        properties:
+          demos_per_task: {type: integer, minimum: 1}
+          demo_seed_start: {type: integer, minimum: 0}
+          randomization: {type: number, exclusiveMinimum: 0, maximum: 1}
   scale:
     type: object
     additionalProperties: false
@@ -64,11 +73,16 @@ $defs:
       lr: {type: number, exclusiveMinimum: 0}
       head_lr: {type: number, exclusiveMinimum: 0}
       warmup_steps: {type: integer, minimum: 0}
+      # pretrained: the action module starts from the pretrained dense expert (PAMAE upcycles it);
+      # fresh: only the backbone is loaded, every method's action module starts from its own init
+      action_init: {enum: [pretrained, fresh], default: pretrained}
   train:
     type: object
     additionalProperties: false
-    required: [pretrain, finetune, weight_decay, grad_clip, checkpoint_every, log_every]
+    required: [pretrain, finetune, weight_decay, grad_clip, checkpoint_every, log_every, validation_episodes]
     properties:
+      # episodes of every fine-tuning store held out for validation L_fm (never trained on)
+      validation_episodes: {type: integer, minimum: 0}
       pretrain: {$ref: "#/$defs/train_stage"}
       finetune: {$ref: "#/$defs/finetune_stage"}
       weight_decay: {type: number, minimum: 0}
@@ -80,10 +94,12 @@ $defs:
   method:
     type: object
     additionalProperties: false
-    required: [backbone, kind]
+    required: [kind]
     properties:
       backbone: {enum: [pi0, pi05]}
-      kind: {enum: [dense, labeled, progress, pamae]}
+      kind: {enum: [dense, labeled, progress, pamae, control]}
+      of: {type: string}  # control: the trained method whose checkpoint it evaluates
+      action_noise: {type: number, minimum: 0}  # control: std of the executed arm-action noise
       stage1_fraction: {$ref: "#/$defs/fraction"}
       anneal_fraction: {$ref: "#/$defs/fraction"}
       anneal_to: {$ref: "#/$defs/fraction"}
@@ -91,7 +107,9 @@ $defs:
       top_k: {type: integer, minimum: 1}
       param_ratio: {type: number, exclusiveMinimum: 1}
       upcycle_noise: {$ref: "#/$defs/weight"}
-      prior_eps: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      # prior_primary + prior_secondary < 1 (JSON Schema cannot add): MethodConfig checks it
+      prior_primary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      prior_secondary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       lambda_b1: {$ref: "#/$defs/weight"}
       lambda_phase: {$ref: "#/$defs/weight"}
       lambda_route: {$ref: "#/$defs/weight"}
@@ -101,10 +119,14 @@ $defs:
       lambda_forward: {$ref: "#/$defs/weight"}
       guidance_scale: {$ref: "#/$defs/weight"}
     allOf:
+      - if: {required: [kind], properties: {kind: {const: control}}}
+        then: {required: [of, action_noise], propertyNames: {enum: [kind, of, action_noise]}}
+        else: {required: [backbone], propertyNames: {not: {enum: [of, action_noise]}}}
       - if: {properties: {kind: {const: pamae}}}
         then:
-          required: [experts, top_k, param_ratio, upcycle_noise, prior_eps, stage1_fraction, anneal_fraction,
-                     anneal_to, lambda_b1, lambda_phase, lambda_route, lambda_smooth, lambda_lb]
+          required: [experts, top_k, param_ratio, upcycle_noise, prior_primary, prior_secondary,
+                     stage1_fraction, anneal_fraction, anneal_to, lambda_b1, lambda_phase, lambda_route,
+                     lambda_smooth, lambda_lb]
       - if: {properties: {kind: {const: labeled}}}
         then: {required: [lambda_phase, stage1_fraction, anneal_fraction, anneal_to]}
       - if: {properties: {kind: {const: progress}}}

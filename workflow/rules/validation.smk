@@ -1,0 +1,17 @@
+# Held-out validation L_fm of every fine-tuned method (the cheap, precise signal of action
+# quality that the protocol is chosen on; rollouts confirm it).
+
+
+rule validation_report:
+    input:
+        runs=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
+        code=code("validation_report.py"),
+    output:
+        table="reports/validation.csv",
+        figure="reports/figures/validation_curves.png",
+    log:
+        f"{RESULTS}/logs/validation_report.log",
+    conda:
+        CONDA_ENV
+    shell:
+        "pamae validation-report --runs {input.runs} --out {output.table} --figure {output.figure} > {log} 2>&1"
