@@ -108,3 +108,21 @@ def test_expert_specialization_benchmark_runs_at_a_tiny_size(stores, tmp_path):
     end = curve[(curve["step"] == curve["step"].max()) & (curve["task"] == "all")]["val_fm"].item()
     assert float(rows["upcycled"][3]) == pytest.approx(start, abs=2e-5)  # printed with 5 decimals
     assert float(rows["fine-tuned"][2]) == pytest.approx(end, abs=2e-5)
+
+
+def test_validation_pairs_benchmark_runs_at_a_tiny_size(stores, tmp_path):
+    """benchmarks/validation_pairs.py: a run's start and end as its validation.csv has them."""
+    root, demos, labels = stores
+    config = tiny_config(tmp_path / "config.yaml")
+    run_train(config, "pretrain", "pi0", tmp_path / "pre", demos)
+    for method in ("pi0", "pamae_pi0"):
+        out = tmp_path / "runs" / "p" / method / "seed0" / "train"
+        run_train(config, "finetune", method, out, demos, labels, tmp_path / "pre" / "model.pt")
+    command = [sys.executable, str(REPO / "benchmarks" / "validation_pairs.py"), str(tmp_path / "runs")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "p: pamae_pi0 - pi0 val_fm = " in result.stdout
+    curve = pd.read_csv(tmp_path / "runs" / "p" / "pi0" / "seed0" / "train" / "validation.csv")
+    start = curve[(curve["step"] == 0) & (curve["task"] == "all")]["val_fm"].item()
+    line = next(words for words in map(str.split, result.stdout.splitlines()) if words[:2] == ["p", "pi0"])
+    assert float(line[2]) == pytest.approx(start, abs=2e-5)

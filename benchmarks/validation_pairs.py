@@ -1,0 +1,85 @@
+"""Validation L_fm of fine-tuning runs side by side, and paired differences (prints figures).
+
+    python benchmarks/validation_pairs.py RUN_ROOT [--base pi0 --other pamae_pi0]
+
+RUN_ROOT holds runs as RUN_ROOT/{protocol}/{method}/seed0/train (as docs/protocol.md's study
+laid them out; a results/{scale}/methods folder works too, with protocol = "methods"). For each
+run: val_fm at step 0 and at the end (task average, raw action units), per task at the end; for
+each protocol: OTHER - BASE per held-out frame (same frames, noise and tau), averaged per
+episode, with a percentile bootstrap over the held-out episodes within task (one seed: it
+covers which demos were held out, not training seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+RESAMPLES = 4000
+
+
+def run_rows(root: Path) -> tuple[pd.DataFrame, dict[tuple[str, str], pd.DataFrame]]:
+    rows, frames = [], {}
+    for run in sorted(root.glob("*/*/seed0/train")):
+        protocol, method = run.parts[-4], run.parts[-3]
+        curve = pd.read_csv(run / "validation.csv")
+        overall = curve[curve["task"] == "all"].set_index("step")["val_fm"]
+        last = curve[curve["step"] == overall.index[-1]].set_index("task")["val_fm"]
+        rows.append(
+            {
+                "protocol": protocol,
+                "method": method,
+                "start": overall.iloc[0],
+                "end": overall.iloc[-1],
+                "steps": overall.index[-1],
+                "end/start": overall.iloc[-1] / overall.iloc[0],
+                **{f"end {task}": value for task, value in last.items() if task != "all"},
+            }
+        )
+        frames[(protocol, method)] = pd.read_parquet(run / "validation_frames.parquet")
+    return pd.DataFrame(rows), frames
+
+
+def paired_difference(
+    other: pd.DataFrame, base: pd.DataFrame, seed: int = 0
+) -> tuple[float, float, float, float]:
+    """(difference, ci_low, ci_high, relative to base) of the task-averaged val_fm."""
+    merged = other.merge(base, on=["task", "episode", "frame"], suffixes=("_other", "_base"))
+    merged["d"] = merged["val_fm_other"] - merged["val_fm_base"]
+    episodes = merged.groupby(["task", "episode"]).agg(d=("d", "mean"), base=("val_fm_base", "mean"))
+    episodes = episodes.reset_index()
+    point = episodes.groupby("task")["d"].mean().mean()
+    relative = point / episodes.groupby("task")["base"].mean().mean()
+    rng = np.random.default_rng(seed)
+    per_task = [group["d"].to_numpy() for _, group in episodes.groupby("task")]
+    draws = np.mean(
+        [values[rng.integers(0, len(values), (RESAMPLES, len(values)))].mean(1) for values in per_task], 0
+    )
+    low, high = np.quantile(draws, [0.025, 0.975])
+    return float(point), float(low), float(high), float(relative)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", type=Path)
+    parser.add_argument("--base", default="pi0")
+    parser.add_argument("--other", default="pamae_pi0")
+    args = parser.parse_args()
+    table, frames = run_rows(args.root)
+    print(table.round(5).to_string(index=False))
+    for protocol in sorted({p for p, _ in frames}):
+        if (protocol, args.base) in frames and (protocol, args.other) in frames:
+            d, low, high, rel = paired_difference(
+                frames[(protocol, args.other)], frames[(protocol, args.base)]
+            )
+            print(
+                f"{protocol}: {args.other} - {args.base} val_fm = {d:+.5f} "
+                f"[{low:+.5f}, {high:+.5f}] ({100 * rel:+.1f}%)"
+            )
+
+
+if __name__ == "__main__":
+    main()
