@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pamae.metrics import stratified_bootstrap
+
 RESAMPLES = 4000
 
 
@@ -51,15 +53,11 @@ def paired_difference(
     merged["d"] = merged["val_fm_other"] - merged["val_fm_base"]
     episodes = merged.groupby(["task", "episode"]).agg(d=("d", "mean"), base=("val_fm_base", "mean"))
     episodes = episodes.reset_index()
-    point = episodes.groupby("task")["d"].mean().mean()
-    relative = point / episodes.groupby("task")["base"].mean().mean()
-    rng = np.random.default_rng(seed)
-    per_task = [group["d"].to_numpy() for _, group in episodes.groupby("task")]
-    draws = np.mean(
-        [values[rng.integers(0, len(values), (RESAMPLES, len(values)))].mean(1) for values in per_task], 0
+    result = stratified_bootstrap(
+        episodes["d"], episodes["task"], np.zeros(len(episodes)), seed=seed, n_resamples=RESAMPLES
     )
-    low, high = np.quantile(draws, [0.025, 0.975])
-    return float(point), float(low), float(high), float(relative)
+    relative = result.estimate / episodes.groupby("task")["base"].mean().mean()
+    return result.estimate, result.low, result.high, float(relative)
 
 
 def main() -> None:

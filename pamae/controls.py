@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pamae.models.phase import ARM_DIMS  # OSC_POSE delta: 3 position + 3 rotation, then the gripper
+
 CONTROL_KIND = "control"
-ARM_DIMS = 6  # OSC_POSE delta: 3 position + 3 rotation; the 7th action dim is the gripper
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0
 NOISE_STREAM = 0xAC7  # second word of the noise generator's seed; keeps it apart from other streams
 

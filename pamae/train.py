@@ -328,7 +328,7 @@ def check_init(
 
 
 def setup_finetune(
-    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict, train: dict
+    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict, train: dict, holdout: int
 ) -> Setup:
     """The pretrained VLA with its action module replaced by the method's, backbone frozen;
     vocabulary and normalizer come from pretraining, T95 from these demos' training episodes.
@@ -357,7 +357,7 @@ def setup_finetune(
     data = DemoData(args.demos, args.labels, load_images=files is None or not all(f.exists() for f in files))
     if not data.has_labels:
         raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
-    held = data.holdout(int(train.get("validation_episodes", 0)))
+    held = data.holdout(holdout)
     t95 = data.t95(~held)
     dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     fit_phi_standardization(model, dataset.phi[dataset.items])  # phi mean/std of the training frames
@@ -405,11 +405,11 @@ def run(args: argparse.Namespace) -> None:
     if resume_from is not None and resume_from.name == "model.pt":
         return
     torch.manual_seed(args.seed)
-    holdout = int(train.get("validation_episodes", 0))
+    holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
     if init is None:
         setup = setup_pretrain(args, method, cfg, holdout)
     else:
-        setup = setup_finetune(args, method, cfg, init, train)
+        setup = setup_finetune(args, method, cfg, init, train, holdout)
     model = setup.model
     trainable = [p for p in model.parameters() if p.requires_grad]
     groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
@@ -448,13 +448,18 @@ def run(args: argparse.Namespace) -> None:
     log = LossLog(args.out / "losses.csv", start)
     val_log = ValidationLog(args.out / "validation.csv", start)
 
-    def validate(step: int):
-        """Score the held-out frames; log their per-task means; return the per-frame table."""
+    def score():
+        """val_fm of every held-out frame, as a table (None without held-out episodes)."""
         if setup.validation is None:
             return None
         losses = frame_losses(model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer)
-        table = frame_table(setup.dataset, setup.validation, losses)
-        val_log.add(step, table)
+        return frame_table(setup.dataset, setup.validation, losses)
+
+    def validate(step: int):
+        """Score the held-out frames and log their per-task means at `step`."""
+        table = score()
+        if table is not None:
+            val_log.add(step, table)
         return table
 
     if start == 0:
@@ -509,10 +514,7 @@ def run(args: argparse.Namespace) -> None:
     final = payload(total)
     if setup.validation is not None:
         if start == total:  # resumed a finished run: score the final model once more
-            final_table = frame_losses(
-                model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer
-            )
-            final_table = frame_table(setup.dataset, setup.validation, final_table)
+            final_table = score()
         with atomic_file(args.out / "validation_frames.parquet", overwrite=True) as tmp:
             final_table.to_parquet(tmp, index=False)
     if init is None:

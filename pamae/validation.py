@@ -23,6 +23,7 @@ import pandas as pd
 import torch
 
 from pamae.data.dataset import FrameDataset
+from pamae.models.config import ACTION_DIM
 from pamae.models.flow import interpolate, sample_tau, target_velocity
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
@@ -38,7 +39,7 @@ class ValidationSet:
     """The held-out frames with their fixed noise and flow time."""
 
     index: torch.Tensor  # global frame indices (N,)
-    noise: torch.Tensor  # eps (N, H, 7)
+    noise: torch.Tensor  # eps (N, H, ACTION_DIM)
     tau: torch.Tensor  # (N,)
 
     @classmethod
@@ -49,7 +50,7 @@ class ValidationSet:
         if len(index) > max_frames:
             index = index[torch.linspace(0, len(index) - 1, max_frames).round().long()]
         generator = torch.Generator().manual_seed(VALIDATION_SEED)
-        noise = torch.randn((len(index), dataset.horizon, 7), generator=generator)
+        noise = torch.randn((len(index), dataset.horizon, ACTION_DIM), generator=generator)
         return cls(index, noise, sample_tau(len(index), generator))
 
     def __len__(self) -> int:
@@ -58,7 +59,7 @@ class ValidationSet:
 
 def action_scale(normalizer: Normalizer) -> torch.Tensor:
     """s per action dim: raw = s * normalized + c."""
-    zero = torch.zeros(1, 7)
+    zero = torch.zeros(1, ACTION_DIM)
     return (normalizer.unnormalize("action", zero + 1.0) - normalizer.unnormalize("action", zero))[0]
 
 

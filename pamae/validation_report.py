@@ -27,6 +27,7 @@ import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
 from pamae.data.store import atomic_file  # noqa: E402
+from pamae.metrics import BootstrapResult, stratified_bootstrap  # noqa: E402
 
 BOOTSTRAP_SEED = 0
 RESAMPLES = 2000
@@ -63,40 +64,36 @@ def episode_means(frames: pd.DataFrame) -> pd.DataFrame:
     return per_frame.groupby(["method", "task", "episode"]).mean().reset_index()
 
 
-def bootstrap_task_means(episodes: pd.DataFrame, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """RESAMPLES bootstrap means per task (episodes resampled within the task)."""
-    out = {}
-    for task, group in episodes.groupby("task", sort=True):
-        values = group["val_fm"].to_numpy()
-        picks = rng.integers(0, len(values), size=(RESAMPLES, len(values)))
-        out[task] = values[picks].mean(axis=1)
-    return out
+def interval(episodes: pd.DataFrame) -> BootstrapResult:
+    """Task-averaged val_fm of these episodes, episodes resampled within each task."""
+    return stratified_bootstrap(
+        episodes["val_fm"],
+        episodes["task"],
+        np.zeros(len(episodes)),
+        seed=BOOTSTRAP_SEED,
+        n_resamples=RESAMPLES,
+    )
 
 
 def summary(frames: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
     rows = []
     episodes = episode_means(frames)
     for method, group in episodes.groupby("method", sort=False):
-        rng = np.random.default_rng(BOOTSTRAP_SEED)
-        boot = bootstrap_task_means(group, rng)
         start = curves[(curves["method"] == method) & (curves["step"] == 0)].groupby("task")["val_fm"].mean()
-        means = group.groupby("task")["val_fm"].mean()
         seeds = int(frames.loc[frames["method"] == method, "seed"].nunique())
-        for task in [*means.index, "all"]:
-            draws = np.mean(list(boot.values()), axis=0) if task == "all" else boot[task]
-            value = float(means.mean()) if task == "all" else float(means[task])
-            low, high = np.quantile(draws, [0.025, 0.975])
-            count = len(group) if task == "all" else int((group["task"] == task).sum())
+        for task in [*sorted(group["task"].unique()), "all"]:
+            chosen = group if task == "all" else group[group["task"] == task]
+            result = interval(chosen)
             rows.append(
                 {
                     "method": method,
                     "task": task,
-                    "val_fm": value,
-                    "ci_low": float(low),
-                    "ci_high": float(high),
+                    "val_fm": result.estimate,
+                    "ci_low": result.low,
+                    "ci_high": result.high,
                     "start_val_fm": float(start.get(task, np.nan)),
                     "seeds": seeds,
-                    "episodes": count,
+                    "episodes": len(chosen),
                 }
             )
     return pd.DataFrame(rows)
