@@ -48,8 +48,9 @@ scales:
       log_every: 1
       validation_episodes: 1
     # seeds: fine-tuning seeds per method; trials: rollouts per (seed, task); execute: E of H;
-    # max_steps: episode time limit (null: the task's own horizon)
-    eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48}
+    # max_steps: episode time limit (null: the task's own horizon); batch: trials run in lockstep
+    # by one process, one policy call per re-plan (null: all of them; results do not depend on it)
+    eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48, batch: null}
   cpu:
     data:
       demos_per_task: 60
@@ -85,10 +86,11 @@ scales:
       checkpoint_every: 500
       log_every: 10
       validation_episodes: 6
-    # 2 seeds x 20 trials x 5 tasks = 200 matched episodes per comparison: a minimum detectable
-    # difference of about 10 points at a discordant fraction of 0.25 (14 with 10 trials;
-    # docs/protocol.md), the size of the positive control's designed drop
-    eval: {seeds: 2, trials: 20, execute: 8, max_steps: null}
+    # 2 seeds x 50 trials x 5 tasks = 500 matched episodes per comparison: a minimum detectable
+    # difference of about 6 points at a discordant fraction of 0.25 (10 with 20 trials, 14 with
+    # 10; docs/protocol.md), inside the paper's 5-9 point gains. Batches of 10: a batch of 50
+    # builds 50 envs (~0.3 s each) for no faster a job (benchmarks/bench_eval.py --batch)
+    eval: {seeds: 2, trials: 50, execute: 8, max_steps: null, batch: 10}
   paper:
     data:
       demos_per_task: 200
@@ -114,7 +116,7 @@ scales:
       checkpoint_every: 5000
       log_every: 50
       validation_episodes: 20
-    eval: {seeds: 5, trials: 20, execute: 8, max_steps: null}
+    eval: {seeds: 5, trials: 20, execute: 8, max_steps: null, batch: 10}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
 # horizon H: action chunk length; flow_steps N: Euler steps at sampling (dt = -1/N).

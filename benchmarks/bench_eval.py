@@ -1,81 +1,148 @@
-"""Evaluation overhead: env steps/s with a policy in the loop vs the same env with zero actions.
+"""Evaluation throughput: a whole evaluation job, the way before issue 14 and the way now.
 
     python benchmarks/bench_eval.py --policy results/cpu/methods/pamae_pi0/seed0/train/model.pt \
-        [--task shelf_insert] [--steps 400] [--execute 8]
+        [--task shelf_insert] [--trials 20] [--execute 8] [--randomization 0.1] [--max-steps N]
 
-The policy run includes everything evaluation does per re-plan (rendering both cameras at the
-policy's image size, the backbone and flow sampling); the baseline steps the same env, seeded
-the same way, with zero actions and no rendering. Goal: policy overhead under 30%. The
-breakdown (rendering vs policy inference per re-plan, and per env step) says where time goes.
+In one run on one machine, the same `pamae.eval.evaluate` job (same trials, same policy):
+
+- before: trials one at a time (`batch=1`), robosuite's own per-substep control and every
+  robosuite observable sampled at every substep, which is what the code before issue 14 did
+  (it also checked success twice per step, which this emulation does not: a conservative
+  "before");
+- now: all trials in lockstep, one policy call per re-plan, the lean control path and no
+  observables (the defaults of `pamae eval`);
+- zero actions: the same number of env steps in the same envs with zero actions and no
+  policy, so "policy overhead" is what the policy (rendering + inference) adds to stepping.
+
+Also checks that both ways give the same episode table (they must: the physics is bitwise the
+same and a trial's actions do not depend on its batch). Goals: at least 3x the episodes per
+second of before; policy overhead under 30%. The breakdown says where the job's time goes.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections import defaultdict
+from contextlib import contextmanager
 
 import numpy as np
 import torch
 
-from pamae.eval import observe, run_episode
-from pamae.models.policy import load_policy
-from pamae.tasks import make_env
+import pamae.eval
+from pamae.eval import evaluate
+from pamae.models.policy import Policy, load_policy
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.lean_control import robosuite_control
+
+THRESHOLDS = {"delta_g": 0.02, "delta_v": 0.003, "delta_c": 0.85}
+EVAL_SEED_START = 1_000_000
 
 
-def zero_action_steps_per_s(env, steps: int, seed: int) -> float:
-    env.reset_episode(seed)
+@contextmanager
+def before_issue_14():
+    """robosuite's control path and observables on, in every env built and stepped inside."""
+    make_env = pamae.eval.make_env
+    pamae.eval.make_env = lambda *args, **kwargs: make_env(*args, **{**kwargs, "observations": True})
+    try:
+        with robosuite_control():
+            yield
+    finally:
+        pamae.eval.make_env = make_env
+
+
+@contextmanager
+def timed(seconds: dict[str, float]):
+    """Accumulate the time spent in env.step, rendering and the policy call into `seconds`."""
+    patched = [(PamaeTask, "step", "env steps"), (PamaeTask, "render_cameras", "rendering")]
+    patched += [
+        (Policy, "predict_chunks", "policy inference"),
+        (pamae.eval, "make_eval_envs", "env building"),
+    ]
+    originals, running = [], set()
+    for owner, name, label in patched:
+        original = getattr(owner, name)
+        originals.append((owner, name, original, name in vars(owner)))
+
+        def wrapper(*args, _original=original, _label=label, **kwargs):
+            if _label in running:  # a nested call (a borrowed renderer renders through its owner)
+                return _original(*args, **kwargs)
+            running.add(_label)
+            started = time.perf_counter()
+            try:
+                return _original(*args, **kwargs)
+            finally:
+                seconds[_label] += time.perf_counter() - started
+                running.discard(_label)
+
+        setattr(owner, name, wrapper)
+    try:
+        yield
+    finally:
+        for owner, name, original, own in originals:
+            if own:
+                setattr(owner, name, original)
+            else:  # inherited: drop the wrapper, do not pin the base's function on the subclass
+                delattr(owner, name)
+
+
+def job(policy, args, batch: int) -> tuple[float, object, dict[str, float]]:
+    seconds: dict[str, float] = defaultdict(float)
+    started = time.perf_counter()
+    with timed(seconds):
+        episodes, _ = evaluate(
+            policy, args.task, 0, args.trials, EVAL_SEED_START, args.execute, THRESHOLDS,
+            show_progress=False, max_steps=args.max_steps, randomization=args.randomization, batch=batch,
+        )  # fmt: skip
+    return time.perf_counter() - started, episodes, seconds
+
+
+def zero_action_seconds(policy, args, steps_per_trial: list[int]) -> float:
+    """Step the job's envs (built as evaluation builds them) through the same step counts."""
+    envs = pamae.eval.make_eval_envs(args.task, 1, policy, args.randomization)
     action = np.zeros(7)
     started = time.perf_counter()
-    for _ in range(steps):
-        env.step(action)
-    return steps / (time.perf_counter() - started)
-
-
-def per_replan_ms(env, policy, repeats: int, seed: int) -> tuple[float, float]:
-    """Mean milliseconds of one observation (rendering) and one chunk prediction, same state."""
-    env.reset_episode(seed)
-    policy.reset(seed=seed)
-    history = {"t": 0, "prev_action": None, "prev_gripper": None, "gripper": env.gripper_opening()}
-    obs = observe(env, policy)
-    policy.predict_chunk(obs, history)  # warm-up
-    started = time.perf_counter()
-    for _ in range(repeats):
-        obs = observe(env, policy)
-    render_ms = 1000 * (time.perf_counter() - started) / repeats
-    started = time.perf_counter()
-    for _ in range(repeats):
-        policy.predict_chunk(obs, history)
-    infer_ms = 1000 * (time.perf_counter() - started) / repeats
-    return render_ms, infer_ms
+    for trial, steps in enumerate(steps_per_trial):
+        envs[0].reset_episode(EVAL_SEED_START + trial)
+        for _ in range(steps):
+            envs[0].step(action)
+    return time.perf_counter() - started
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", required=True)
     parser.add_argument("--task", default="shelf_insert")
-    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--execute", type=int, default=8)
-    parser.add_argument("--repeats", type=int, default=20, help="re-plans timed for the breakdown")
+    parser.add_argument("--randomization", type=float, default=0.1, help="the cpu scale's (config.yaml)")
+    parser.add_argument("--max-steps", type=int, default=None, help="default: the task's time limit")
+    parser.add_argument("--batch", type=int, default=None, help="trials in lockstep now (default: all)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
-    env = make_env(args.task, has_offscreen_renderer=policy.needs_images, camera_size=policy.image_size)
-    baseline = zero_action_steps_per_s(env, args.steps, seed=1_000_000)
-    started = time.perf_counter()
-    log = run_episode(env, policy, env_seed=1_000_000, execute=args.execute, max_steps=args.steps)
-    with_policy = log.steps / (time.perf_counter() - started)
-    render_ms, infer_ms = per_replan_ms(env, policy, args.repeats, seed=1_000_000)
-    step_ms = 1000 / baseline
+    with before_issue_14():
+        before_s, before, _ = job(policy, args, batch=1)
+    now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
+    zero_s = zero_action_seconds(policy, args, now["steps"].tolist())
+    steps = int(now["steps"].sum())
     print(
-        f"task {args.task}, {log.steps} steps, execute {args.execute} of each chunk, "
-        f"{policy.image_size} px, method {policy.method.name}"
+        f"task {args.task}, {args.trials} trials, {steps} env steps, execute {args.execute}, "
+        f"{policy.image_size} px, method {policy.method.name}, batch {args.batch or args.trials}; "
+        f"same episode table: {before.equals(now)}"
     )
-    print(f"zero actions : {baseline:8.1f} env steps/s ({step_ms:.1f} ms per step)")
-    print(f"with policy  : {with_policy:8.1f} env steps/s")
-    print(f"overhead     : {100 * (baseline / with_policy - 1):8.1f} % more time per step")
+    print(f"before : {before_s:7.1f} s  {args.trials / before_s:6.3f} episodes/s")
+    print(f"now    : {now_s:7.1f} s  {args.trials / now_s:6.3f} episodes/s  ({before_s / now_s:.2f}x)")
+    in_loop = now_s - parts["env building"]
     print(
-        f"per re-plan  : render both cameras {render_ms:.1f} ms, predict chunk {infer_ms:.1f} ms "
-        f"= {(render_ms + infer_ms) / (args.execute * step_ms):.2f} x the {args.execute} env steps it buys"
+        f"zero actions, same steps: {zero_s:.1f} s; now without building its envs {in_loop:.1f} s: "
+        f"policy overhead {100 * (in_loop / zero_s - 1):.0f}%"
+    )
+    other = now_s - sum(parts.values())
+    print(
+        "now, where the time goes: "
+        + ", ".join(f"{label} {value:.1f} s" for label, value in parts.items())
+        + f", the rest (env building, logs, tables) {other:.1f} s"
     )
 
 

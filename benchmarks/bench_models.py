@@ -20,10 +20,11 @@ import time
 import torch
 
 from pamae.config import load_config
-from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.config import ACTION_DIM, BACKBONES, NUM_PHASES, STATE_DIM, MethodConfig, ModelConfig
 from pamae.models.context import ContextCache
 from pamae.models.normalize import Normalizer
 from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.phase import PHI_DIM
 from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA
 
@@ -62,15 +63,15 @@ def inputs(cfg: ModelConfig, image_size: int, batch: int, seed: int = 0) -> dict
             0, 255, (batch, 2, image_size, image_size, 3), dtype=torch.uint8, generator=g
         ),
         "tokens": torch.randint(2, VOCAB, (batch, cfg.max_tokens), generator=g),
-        "state": torch.randn(batch, 9, generator=g),
-        "phi": torch.rand(batch, 4, generator=g),
+        "state": torch.randn(batch, STATE_DIM, generator=g),
+        "phi": torch.rand(batch, PHI_DIM, generator=g),
     }
 
 
 def identity_normalizer() -> Normalizer:
     stats = {
         k: {"mean": torch.zeros(d), "std": torch.ones(d), "q01": -torch.ones(d), "q99": torch.ones(d)}
-        for k, d in (("state", 9), ("action", 7))
+        for k, d in (("state", STATE_DIM), ("action", ACTION_DIM))
     }
     return Normalizer("zscore", stats)
 
@@ -93,9 +94,9 @@ def chunk_functions(model: VLA, x: dict, noise: torch.Tensor) -> tuple:
 def latency(config: dict, scale: str, repeats: int) -> None:
     cfg = ModelConfig.from_config(config, scale)
     x = inputs(cfg, config["scales"][scale]["data"]["image_size"], 1)
-    noise = torch.randn(1, cfg.horizon, 7)
+    noise = torch.randn(1, cfg.horizon, ACTION_DIM)
     print(f"inference latency per chunk (batch 1, {cfg.flow_steps} flow steps, H={cfg.horizon}), ms")
-    for backbone in ("pi0", "pi05"):
+    for backbone in BACKBONES:
         torch.manual_seed(0)
         dense = VLA(MethodConfig.from_config(config, backbone), cfg, VOCAB).eval()
         pamae = VLA(MethodConfig.from_config(config, f"pamae_{backbone}"), cfg, VOCAB).eval()
@@ -132,7 +133,8 @@ def pretrain_rate(config: dict, scale: str, backbone: str, repeats: int) -> floa
     model = VLA(MethodConfig.from_config(config, backbone), cfg, VOCAB).train()
     batch = inputs(cfg, config["scales"][scale]["data"]["image_size"], b)
     batch.update(
-        actions=torch.randn(b, cfg.horizon, 7), action_mask=torch.ones(b, cfg.horizon, dtype=torch.bool)
+        actions=torch.randn(b, cfg.horizon, ACTION_DIM),
+        action_mask=torch.ones(b, cfg.horizon, dtype=torch.bool),
     )
     opt = torch.optim.AdamW(model.parameters())
     norm = identity_normalizer()
@@ -150,11 +152,11 @@ def fake_frames(index: torch.Tensor, horizon: int, g: torch.Generator) -> dict:
     b = len(index)
     return {
         "index": index,
-        "state": torch.randn(b, 9, generator=g),
-        "actions": torch.randn(b, horizon, 7, generator=g),
+        "state": torch.randn(b, STATE_DIM, generator=g),
+        "actions": torch.randn(b, horizon, ACTION_DIM, generator=g),
         "action_mask": torch.ones(b, horizon, dtype=torch.bool),
-        "phi": torch.rand(b, 4, generator=g),
-        "phase": torch.randint(0, 3, (b,), generator=g),
+        "phi": torch.rand(b, PHI_DIM, generator=g),
+        "phase": torch.randint(0, NUM_PHASES, (b,), generator=g),
         "progress": torch.rand(b, generator=g),
         "future_progress": torch.rand(b, generator=g),
         "first_index": torch.zeros(b, dtype=torch.long),
@@ -196,7 +198,7 @@ def throughput(config: dict, scale: str, repeats: int) -> None:
         f"training throughput, frames/s (pretrain batch {pre} frames; "
         f"fine-tune batch {fine} pairs = {2 * fine} frames)"
     )
-    for backbone in ("pi0", "pi05"):
+    for backbone in BACKBONES:
         print(f"  pretrain  {backbone:18s} {pretrain_rate(config, scale, backbone, repeats):8.1f}")
     for name in ("pi0", "pi0_labeled", "progressvla", "pamae_pi0", "pi05", "pamae_pi05"):
         print(f"  fine-tune {name:18s} {finetune_rate(config, scale, name, repeats):8.1f}  (cached context)")

@@ -1,7 +1,7 @@
 """Where does a policy leave the demonstration? Closed loop from a demo's own start state.
 
     python benchmarks/closed_loop_vs_demo.py --policy results/cpu/methods/pi0/seed0/train/model.pt \
-        [--task shelf_insert] [--episode 0] [--every 10]
+        [--task shelf_insert] [--episode 0] [--every 10] [--max-steps N]
 
 Runs the policy as `pamae eval` does (chunks of H, the first `--execute` executed) from the
 initial state of one recorded demo, then prints, every `--every` steps, the end-effector's
@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--episode", type=int, default=0, help="row of the store's episode table")
     parser.add_argument("--execute", type=int, default=8)
     parser.add_argument("--every", type=int, default=10, help="print every this many steps")
+    parser.add_argument("--max-steps", type=int, default=None, help="default: the task's time limit")
     args = parser.parse_args()
     torch.set_num_threads(1)
     store = read_store(
@@ -52,7 +53,7 @@ def main() -> None:
         camera_size=policy.image_size,
         randomization=randomization,
     )
-    log = run_episode(env, policy, int(episode["seed"]), args.execute, env.horizon)
+    log = run_episode(env, policy, int(episode["seed"]), args.execute, args.max_steps or env.horizon)
     env.close()
     print(
         f"{args.task}, demo episode {int(episode['episode_index'])} (seed {int(episode['seed'])}, "

@@ -25,9 +25,10 @@ import argparse
 import json
 import os
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -52,9 +53,11 @@ class ChunkPolicy(Protocol):
     needs_images: bool
     image_size: int
 
-    def reset(self, seed: int = 0) -> None: ...
+    def new_episode(self, seed: int) -> Any: ...
 
-    def predict_chunk(self, obs: dict, history: dict) -> tuple[np.ndarray, dict | None]: ...
+    def predict_chunks(
+        self, observations: list[dict], histories: list[dict], episodes: list[Any]
+    ) -> list[tuple[np.ndarray, dict | None]]: ...
 
 
 @dataclass
@@ -75,6 +78,138 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     return obs
 
 
+def failure_text(err: Exception) -> str:
+    text = f"{type(err).__name__}: {err}".splitlines()[0][:300]
+    return text + " | " + traceback.format_exc(limit=2).splitlines()[-1][:200]
+
+
+class Trial:
+    """One running episode: its env, the policy's memory of it, its action noise and its log.
+
+    Everything a trial draws is keyed by its env seed, never by its env or its batch: the
+    scene (`reset_episode`), the flow noise (`policy.new_episode`) and the action noise.
+    """
+
+    def __init__(self, index: int, env: PamaeTask, policy: ChunkPolicy, env_seed: int, action_noise: float):
+        self.index, self.env = index, env
+        self.log = EpisodeLog()
+        self.prev_action: np.ndarray | None = None
+        self.prev_gripper: float | None = None
+        try:
+            env.reset_episode(env_seed)
+            self.memory = policy.new_episode(env_seed)
+            self.noise = ActionNoise(action_noise, env_seed)
+        except Exception as err:  # noqa: BLE001 - a scene that fails to reset is a failed episode
+            self.fail(err)
+
+    def fail(self, err: Exception) -> None:
+        self.log.success = False
+        self.log.failure = failure_text(err)
+
+    def running(self, max_steps: int) -> bool:
+        return not self.log.failure and not self.log.success and self.log.steps < max_steps
+
+    def history(self) -> dict:
+        return {
+            "t": self.log.steps,
+            "prev_action": self.prev_action,
+            "prev_gripper": self.prev_gripper,
+            "gripper": self.env.gripper_opening(),
+        }
+
+    def execute(self, actions: np.ndarray, routing: dict | None, execute: int, max_steps: int) -> None:
+        """Run the first `execute` actions of a chunk (fewer at success or the time limit)."""
+        env, log = self.env, self.log
+        log.chunks.append({"start_step": log.steps, "routing": routing})
+        for action in np.asarray(actions)[:execute]:
+            action = self.noise(np.asarray(action, dtype=np.float64))
+            log.gripper.append(env.gripper_opening())
+            log.eef_pos.append(env.eef_pos_world())
+            self.prev_gripper = log.gripper[-1]
+            _, _, _, info = env.step(action)
+            self.prev_action = action.astype(np.float32)  # a_{t-1} as executed, noise included
+            log.steps += 1
+            if info["success"]:
+                log.success = True
+                break
+            if log.steps >= max_steps:
+                break
+        if not np.all(np.isfinite(env.sim.data.qpos)):
+            raise FloatingPointError("simulation state became non-finite")
+
+
+def run_episodes(
+    envs: list[PamaeTask],
+    policy: ChunkPolicy,
+    env_seeds: list[int],
+    execute: int,
+    max_steps: int,
+    action_noise: float = 0.0,
+    on_finished: Callable[[int, EpisodeLog], None] | None = None,
+) -> list[EpisodeLog]:
+    """Closed-loop episodes of `env_seeds`, up to len(envs) of them in lockstep.
+
+    Every re-plan asks the policy once for the chunks of all running trials; a finished trial
+    frees its env for the next seed. A trial's result does not depend on the batch it ran in
+    (tests/test_eval.py runs the same trials one at a time and in batches). A simulator or
+    policy failure ends the trials it touched as failures with the reason; it never stops the
+    job. `on_finished(index, log)` is called as each trial ends (progress bars).
+    """
+    if not envs:
+        raise ValueError("run_episodes needs at least one env")
+    logs: list[EpisodeLog | None] = [None] * len(env_seeds)
+    queue = list(range(len(env_seeds)))
+    slots: list[Trial | None] = [None] * len(envs)
+
+    def finish(trial: Trial) -> None:
+        logs[trial.index] = trial.log
+        if on_finished is not None:
+            on_finished(trial.index, trial.log)
+
+    def refill() -> None:
+        for slot, env in enumerate(envs):
+            while slots[slot] is None and queue:
+                index = queue.pop(0)
+                trial = Trial(index, env, policy, env_seeds[index], action_noise)
+                if trial.running(max_steps):
+                    slots[slot] = trial
+                else:
+                    finish(trial)
+
+    refill()
+    while any(slots):
+        running = [trial for trial in slots if trial is not None]
+        observations, histories, ready = [], [], []
+        for trial in running:
+            try:
+                histories.append(trial.history())
+                observations.append(observe(trial.env, policy))
+                ready.append(trial)
+            except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
+                histories = histories[: len(ready)]
+                trial.fail(err)
+        if ready:
+            try:
+                chunks = policy.predict_chunks(observations, histories, [trial.memory for trial in ready])
+            except Exception as err:  # noqa: BLE001 - fails the trials of this call, not the job
+                chunks = [None] * len(ready)
+                for trial in ready:
+                    trial.fail(err)
+            for trial, chunk in zip(ready, chunks, strict=True):
+                if chunk is None:
+                    continue
+                try:
+                    trial.execute(*chunk, execute, max_steps)
+                except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
+                    trial.fail(err)
+        for slot, trial in enumerate(slots):
+            if trial is not None and not trial.running(max_steps):
+                finish(trial)
+                slots[slot] = None
+        refill()
+    return [log for log in logs if log is not None]
+
+
 def run_episode(
     env: PamaeTask,
     policy: ChunkPolicy,
@@ -84,43 +219,7 @@ def run_episode(
     action_noise: float = 0.0,
 ) -> EpisodeLog:
     """One closed-loop episode with chunked execution and re-planning (optionally noisy actions)."""
-    log = EpisodeLog()
-    env.reset_episode(env_seed)
-    policy.reset(seed=env_seed)
-    noise = ActionNoise(action_noise, env_seed)
-    prev_action: np.ndarray | None = None
-    prev_gripper: float | None = None
-    try:
-        while log.steps < max_steps and not log.success:
-            gripper = env.gripper_opening()
-            history = {
-                "t": log.steps,
-                "prev_action": prev_action,
-                "prev_gripper": prev_gripper,
-                "gripper": gripper,
-            }
-            actions, routing = policy.predict_chunk(observe(env, policy), history)
-            log.chunks.append({"start_step": log.steps, "routing": routing})
-            for action in np.asarray(actions)[:execute]:
-                action = noise(np.asarray(action, dtype=np.float64))
-                log.gripper.append(env.gripper_opening())
-                log.eef_pos.append(env.eef_pos_world())
-                prev_gripper = log.gripper[-1]
-                env.step(action)
-                prev_action = action.astype(np.float32)  # a_{t-1} as executed, noise included
-                log.steps += 1
-                if env._check_success():
-                    log.success = True
-                    break
-                if log.steps >= max_steps:
-                    break
-            if not np.all(np.isfinite(env.sim.data.qpos)):
-                raise FloatingPointError("simulation state became non-finite")
-    except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode, not a crash
-        log.success = False
-        log.failure = f"{type(err).__name__}: {err}".splitlines()[0][:300]
-        log.failure += " | " + traceback.format_exc(limit=2).splitlines()[-1][:200]
-    return log
+    return run_episodes([env], policy, [env_seed], execute, max_steps, action_noise)[0]
 
 
 def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
@@ -149,6 +248,26 @@ def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
     return rows
 
 
+def make_eval_envs(task_id: str, count: int, policy: ChunkPolicy, randomization: float) -> list[PamaeTask]:
+    """`count` envs for lockstep trials, without robosuite observables (evaluation reads the
+    state it needs from the sim). For a policy that reads images the first env owns the one
+    offscreen renderer and the others borrow it (a render context costs ~1 s to build)."""
+    size = int(getattr(policy, "image_size", 84))
+    envs = []
+    for index in range(count):
+        env = make_env(
+            task_id,
+            has_offscreen_renderer=policy.needs_images and index == 0,
+            camera_size=size,
+            randomization=randomization,
+            observations=False,
+        )
+        if policy.needs_images and index > 0:
+            env.borrow_renderer(envs[0])
+        envs.append(env)
+    return envs
+
+
 def evaluate(
     policy: ChunkPolicy,
     task_id: str,
@@ -161,8 +280,10 @@ def evaluate(
     max_steps: int | None = None,
     randomization: float = 1.0,
     action_noise: float = 0.0,
+    batch: int | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Episode table and per-chunk routing table for `trials` rollouts (time limit: the task's)."""
+    """Episode table and per-chunk routing table for `trials` rollouts (time limit: the task's),
+    run `batch` at a time in lockstep (default: all of them)."""
     spec = get_task(task_id)
     if trials <= 0:
         raise ValueError(f"--trials must be positive, got {trials}")
@@ -170,15 +291,20 @@ def evaluate(
         raise ValueError(f"--execute must be positive, got {execute}")
     if not action_noise >= 0:
         raise ValueError(f"--action-noise must be >= 0, got {action_noise}")
-    size = int(getattr(policy, "image_size", 84))
-    env = make_env(
-        task_id, has_offscreen_renderer=policy.needs_images, camera_size=size, randomization=randomization
-    )
+    batch = trials if batch is None else batch
+    if batch <= 0:
+        raise ValueError(f"--batch must be positive, got {batch}")
+    envs = make_eval_envs(task_id, min(batch, trials), policy, randomization)
     max_steps = max_steps or spec.env_cls.default_horizon
+    env_seeds = [eval_seed_start + seed * trials + trial for trial in range(trials)]
+    with tqdm(total=trials, desc=f"eval {task_id} seed {seed}", disable=not show_progress) as bar:
+        logs = run_episodes(
+            envs, policy, env_seeds, execute, max_steps, action_noise, on_finished=lambda *_: bar.update(1)
+        )
+    for env in envs:
+        env.close()
     episodes, chunks = [], []
-    for trial in tqdm(range(trials), desc=f"eval {task_id} seed {seed}", disable=not show_progress):
-        env_seed = eval_seed_start + seed * trials + trial
-        log = run_episode(env, policy, env_seed, execute, max_steps, action_noise)
+    for trial, (env_seed, log) in enumerate(zip(env_seeds, logs, strict=True)):
         keys = {"task": task_id, "seed": seed, "trial": trial, "env_seed": env_seed}
         episodes.append(
             {
@@ -190,7 +316,6 @@ def evaluate(
             }
         )
         chunks.extend(chunk_rows(log, keys, thresholds))
-    env.close()
     return pd.DataFrame(episodes), pd.DataFrame(chunks)
 
 
@@ -241,6 +366,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="IDS",
         help="comma-separated expert ids a PAMAE policy must use, e.g. 2,3,0 (default: its router's choice)",
     )
+    parser.add_argument(
+        "--batch",
+        type=int,
+        default=None,
+        help="trials run in lockstep, one policy call per re-plan for all of them (default: all trials)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
@@ -267,6 +398,7 @@ def run(args: argparse.Namespace) -> None:
         max_steps=args.max_steps,
         randomization=args.randomization,
         action_noise=args.action_noise,
+        batch=args.batch,
     )
     episodes.insert(0, "method", args.method)
     episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))

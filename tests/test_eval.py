@@ -6,18 +6,30 @@ import inspect
 import numpy as np
 import pandas as pd
 import pytest
+from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.eval
 from pamae.controls import NOISE_STREAM
 from pamae.eval import add_arguments, chunk_rows, evaluate, run, run_episode
 from pamae.models.config import STATE_DIM
+from pamae.models.policy import load_policy
 from pamae.tasks import get_task, make_env
 
 TASK = "shelf_insert"
 THRESHOLDS = {"delta_g": 0.02, "delta_v": 0.003, "delta_c": 0.85}
 
 
-class ZeroPolicy:
+class StandIn:
+    """The batched policy protocol (`new_episode`, `predict_chunks`) over a per-episode `chunk`."""
+
+    def new_episode(self, seed: int):
+        return seed
+
+    def predict_chunks(self, observations, histories, episodes):
+        return [self.chunk(m, o, h) for o, h, m in zip(observations, histories, episodes, strict=True)]
+
+
+class ZeroPolicy(StandIn):
     """Holds still; reports fake routing so the routing log can be checked."""
 
     needs_images = False
@@ -26,17 +38,18 @@ class ZeroPolicy:
     def __init__(self, horizon: int = 4, experts: int = 6):
         self.horizon, self.experts, self.resets = horizon, experts, []
 
-    def reset(self, seed: int = 0) -> None:
+    def new_episode(self, seed: int):
         self.resets.append(seed)
+        return seed
 
-    def predict_chunk(self, obs, history):
+    def chunk(self, memory, obs, history):
         assert obs["state"].shape == (STATE_DIM,) and isinstance(obs["instruction"], str)
         weights = np.zeros((3, self.experts), dtype=np.float32)
         weights[:, history["t"] % self.experts] = 1.0
         return np.zeros((self.horizon, 7), dtype=np.float32), {"weights": weights}
 
 
-class ExpertPolicy:
+class ExpertPolicy(StandIn):
     """The scripted expert as a one-step-chunk policy: must succeed through the eval loop."""
 
     needs_images = True
@@ -45,30 +58,30 @@ class ExpertPolicy:
     def __init__(self, env):
         self.expert = get_task(TASK).expert_cls(env)
 
-    def reset(self, seed: int = 0) -> None:
+    def new_episode(self, seed: int):
         self.expert.reset()
 
-    def predict_chunk(self, obs, history):
+    def chunk(self, memory, obs, history):
         assert obs["agentview"].shape == (32, 32, 3) and obs["wrist"].dtype == np.uint8
         return self.expert.act()[None].astype(np.float32), None
 
 
 class RandomPolicy(ZeroPolicy):
-    """Draws its chunks from a generator of its own reseeded at reset, as Policy draws flow noise."""
+    """Draws its chunks from a generator of the episode's own, as Policy draws flow noise."""
 
-    def reset(self, seed: int = 0) -> None:
-        super().reset(seed)
-        self.rng = np.random.default_rng(seed)
+    def new_episode(self, seed: int):
+        super().new_episode(seed)
+        return np.random.default_rng(seed)
 
-    def predict_chunk(self, obs, history):
-        return self.rng.uniform(-1.0, 1.0, (self.horizon, 7)).astype(np.float32), None
+    def chunk(self, memory, obs, history):
+        return memory.uniform(-1.0, 1.0, (self.horizon, 7)).astype(np.float32), None
 
 
 class CrashingPolicy(ZeroPolicy):
-    def predict_chunk(self, obs, history):
+    def chunk(self, memory, obs, history):
         if history["t"] >= 8:
             raise RuntimeError("simulated solver blow-up")
-        return super().predict_chunk(obs, history)
+        return super().chunk(memory, obs, history)
 
 
 def test_expert_policy_succeeds_through_the_eval_loop():
@@ -137,13 +150,15 @@ def executed(monkeypatch):
     def make_env(*args, **kwargs):
         env = real_make_env(*args, **kwargs)
         reset_episode, step = env.reset_episode, env.step
+        current: list[list[np.ndarray]] = []  # this env's episode (envs run trials side by side)
 
         def record_reset(seed):
             episodes.append([])
+            current[:] = [episodes[-1]]
             return reset_episode(seed)
 
         def record_step(action):
-            episodes[-1].append(np.array(action))
+            current[0].append(np.array(action))
             return step(action)
 
         env.reset_episode, env.step = record_reset, record_step
@@ -248,3 +263,81 @@ def test_eval_command_records_noise_and_forced_experts(tmp_path, monkeypatch, fo
     episodes = pd.read_parquet(args.out)
     assert episodes["method"].tolist() == ["pi0_noisy"] and episodes["action_noise"].tolist() == [0.3]
     assert episodes["forced_experts"].tolist() == [forced or ""]
+
+
+@pytest.fixture(scope="module")
+def tiny_policies(tmp_path_factory):
+    """Checkpoints of three method kinds with tiny, briefly trained weights (32 px images)."""
+    root = tmp_path_factory.mktemp("eval_policies")
+    demos, labels = make_stores(root, count=1, image_size=32)
+    config = tiny_config(root / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2)
+    run_train(config, "pretrain", "pi0", root / "pi0", demos)
+    for method in ("pamae_pi0", "progressvla"):
+        run_train(config, "finetune", method, root / method, demos, labels, root / "pi0" / "model.pt")
+    return {method: root / method / "model.pt" for method in ("pi0", "pamae_pi0", "progressvla")}
+
+
+@pytest.mark.parametrize("method", ["pi0", "pamae_pi0", "progressvla"])
+def test_batched_trials_equal_trials_run_one_at_a_time(tiny_policies, method):
+    """Lockstep batches (one policy call per re-plan) give the tables of sequential trials."""
+    policy = load_policy(tiny_policies[method])
+    run_ = {
+        batch: evaluate(
+            policy,
+            TASK,
+            1,
+            5,
+            800,
+            3,
+            THRESHOLDS,
+            show_progress=False,
+            max_steps=10,
+            action_noise=0.05,
+            batch=batch,
+        )  # fmt: skip
+        for batch in (1, 2, 5)
+    }
+    episodes, chunks = run_[1]
+    assert len(episodes) == 5 and (episodes["failure"] == "").all() and (episodes["steps"] == 10).all()
+    assert len(chunks) == 5 * 4  # ceil(10 / 3) re-plans per trial
+    if method == "pamae_pi0":
+        assert chunks["weights"].map(len).eq(len(policy.model.action.experts)).all()
+    for batch in (2, 5):
+        assert run_[batch][0].equals(episodes), batch
+        assert run_[batch][1].equals(chunks), batch
+
+
+class BadActionForOneTrial(RandomPolicy):
+    """Sends 6-D actions to the trial seeded 901: its env step raises, the others run on."""
+
+    def chunk(self, memory, obs, history):
+        actions, routing = super().chunk(memory, obs, history)
+        return (actions[:, :6] if memory.bit_generator.seed_seq.entropy == 901 else actions), routing
+
+
+def test_a_failing_trial_does_not_stop_its_batch():
+    episodes, _ = evaluate(
+        BadActionForOneTrial(), TASK, 0, 3, 900, 4, THRESHOLDS, show_progress=False, max_steps=8
+    )
+    failed = episodes.set_index("env_seed")["failure"]
+    assert "expected a 7-D action, got 6" in failed[901] and (failed.drop(901) == "").all()
+    assert episodes.set_index("env_seed").loc[[900, 902], "steps"].tolist() == [8, 8]
+
+
+def test_borrowed_renderer_draws_what_an_own_renderer_draws():
+    own = make_env(TASK, has_offscreen_renderer=True, camera_size=32, observations=False)
+    owner = make_env(TASK, has_offscreen_renderer=True, camera_size=32, observations=False)
+    borrower = make_env(TASK, has_offscreen_renderer=False, camera_size=32, observations=False)
+    borrower.borrow_renderer(owner)
+    owner.reset_episode(1)  # another scene: only the borrower's model and data may be drawn
+    for env in (own, borrower):
+        env.reset_episode(7)
+        env.step(np.full(7, 0.5))
+    mine, borrowed = own.render_cameras(), borrower.render_cameras()
+    assert mine.keys() == borrowed.keys() == {"agentview", "robot0_eye_in_hand"}
+    for camera in mine:
+        np.testing.assert_array_equal(borrowed[camera], mine[camera])
+    with pytest.raises(ValueError, match="camera size must match"):
+        make_env(TASK, has_offscreen_renderer=False, camera_size=64).borrow_renderer(owner)
+    with pytest.raises(ValueError, match="no offscreen renderer to lend"):
+        own.borrow_renderer(borrower)

@@ -105,7 +105,7 @@ def collect(
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
     env_kwargs = collection_env_kwargs(randomization)
-    env = make_env(task_id, **env_kwargs)
+    env = make_env(task_id, **env_kwargs, observations=False)  # the recorder reads the sim itself
     expert = spec.expert_cls(env)
     records: list[EpisodeRecord] = []
     attempts = 0

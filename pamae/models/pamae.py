@@ -81,7 +81,11 @@ class Router(nn.Module):
         return torch.cat([self.feature(pooled), phi, tau[:, None]], dim=-1)
 
     def forward(self, r: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(self.gate(r), dim=-1)
+        # W r as a product and a sum over features, not a matmul: CPU matmul kernels round a
+        # row differently by its position in the batch for this narrow layer (M logits), and
+        # evaluation batches trials that must not depend on their neighbours (pamae.eval).
+        logits = (r[:, None, :] * self.gate.weight).sum(-1) + self.gate.bias
+        return torch.softmax(logits, dim=-1)
 
     @staticmethod
     def num_params(context_dim: int, feature_dim: int, experts: int) -> int:

@@ -4,6 +4,10 @@
     policy.reset(seed=episode_seed)            # at every episode start (noise RNG, episode memory)
     actions, routing = policy.predict_chunk(obs, history)
 
+    # several episodes in lockstep, one model call per re-plan (pamae.eval does this)
+    episodes = [policy.new_episode(seed) for seed in episode_seeds]
+    chunks = policy.predict_chunks([obs_1, obs_2], [history_1, history_2], episodes[:2])
+
 obs: dict with
     "agentview", "wrist": uint8 (S, S, 3) upright RGB images, S = the training image size
     "state": (11,) float, robot state s_t as stored (eef pos, eef rotation 6-D, two finger joints)
@@ -32,6 +36,7 @@ holds the forced ids.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +49,22 @@ from pamae.models.pamae import PamaeExpert
 from pamae.models.phase import gripper_opening, phi_step
 
 
+@dataclass
+class Episode:
+    """What a policy remembers of one running episode: its own flow-noise generator (seeded by
+    the episode, so a trial's noise does not depend on which trials share its batch) and
+    ProgressVLA's pooled context of the t = 0 observation."""
+
+    generator: torch.Generator
+    pooled_first: torch.Tensor | None = None
+
+
 class Policy:
     needs_images = True
+    # CPU matrix kernels round a batch of 1-3 rows differently from 4 or more (measured: torch
+    # 2.13, one thread); a smaller batch is padded to this many rows (copies of its last row,
+    # whose outputs are dropped), so a trial's actions are the same whatever its batch.
+    MIN_BATCH = 8
 
     def __init__(self, checkpoint: dict, source: str = "checkpoint", force_experts: list[int] | None = None):
         if checkpoint.get("stage") not in ("pretrain", "finetune"):
@@ -66,13 +85,15 @@ class Policy:
         self.image_size = int(checkpoint["image_size"])
         self.horizon = self.model.cfg.horizon
         self.flow_steps = self.model.cfg.flow_steps
-        self.generator = torch.Generator().manual_seed(0)
-        self._pooled_first: torch.Tensor | None = None
+        self._episode = self.new_episode(0)
+
+    def new_episode(self, seed: int) -> Episode:
+        """The memory of a new episode whose flow noise is seeded by `seed`."""
+        return Episode(torch.Generator().manual_seed(int(seed)))
 
     def reset(self, seed: int = 0) -> None:
-        """Start an episode: reseed the flow noise and forget episode memory."""
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self._pooled_first = None
+        """Start an episode (for `predict_chunk`): reseed the flow noise, forget episode memory."""
+        self._episode = self.new_episode(seed)
 
     def _phi(self, obs: dict, history: dict) -> torch.Tensor:
         t = int(history["t"])
@@ -94,43 +115,73 @@ class Policy:
                     f"got {image.dtype} {image.shape}"
                 )
             images.append(torch.from_numpy(np.ascontiguousarray(image)))
-        return torch.stack(images)[None]
+        return torch.stack(images)
 
     def predict_chunk(self, obs: dict, history: dict) -> tuple[np.ndarray, dict | None]:
+        """One chunk for the episode started by the last `reset`."""
+        return self.predict_chunks([obs], [history], [self._episode])[0]
+
+    def predict_chunks(
+        self, observations: list[dict], histories: list[dict], episodes: list[Episode]
+    ) -> list[tuple[np.ndarray, dict | None]]:
+        """One chunk for each of several running episodes, in one batched model call.
+
+        Row i sees only observations[i], histories[i] and episodes[i] (its noise is drawn from
+        its own generator), so its result is the same as a call with that episode alone.
+        """
+        if not len(observations) == len(histories) == len(episodes) > 0:
+            raise ValueError(
+                f"predict_chunks needs as many observations, histories and episodes (at least one), got "
+                f"{len(observations)}, {len(histories)} and {len(episodes)}"
+            )
         # inference_mode skips autograd's bookkeeping entirely (14% faster per chunk); only
         # ProgressVLA, whose guidance differentiates progress at sampling, keeps plain no_grad.
         mode = torch.no_grad() if self.method.kind == "progress" else torch.inference_mode()
         with mode:
-            return self._predict_chunk(obs, history)
+            return self._predict_chunks(observations, histories, episodes)
 
-    def _predict_chunk(self, obs: dict, history: dict) -> tuple[np.ndarray, dict | None]:
-        state = self.normalizer.normalize(
-            "state", torch.as_tensor(np.asarray(obs["state"]), dtype=torch.float32)[None]
+    def _predict_chunks(
+        self, observations: list[dict], histories: list[dict], episodes: list[Episode]
+    ) -> list[tuple[np.ndarray, dict | None]]:
+        count = len(observations)
+        rows = list(range(count)) + [count - 1] * max(0, self.MIN_BATCH - count)
+        raw_state = np.stack([np.asarray(observations[i]["state"]) for i in rows])
+        state = self.normalizer.normalize("state", torch.as_tensor(raw_state, dtype=torch.float32))
+        tokens = torch.stack(
+            [self.tokenizer.encode(observations[i]["instruction"], self.model.cfg.max_tokens) for i in rows]
         )
-        tokens = self.tokenizer.encode(obs["instruction"], self.model.cfg.max_tokens)[None]
-        context, mask = self.model.encode(self._images(obs), tokens, state)
-        cond = self.model.condition(context, mask, state, self._phi(obs, history)[None])
+        images = torch.stack([self._images(observations[i]) for i in rows])
+        context, mask = self.model.encode(images, tokens, state)
+        phi = torch.stack([self._phi(observations[i], histories[i]) for i in rows])
+        cond = self.model.condition(context, mask, state, phi)
         pooled_first = None
         if self.method.kind == "progress":
-            if int(history["t"]) == 0:
-                self._pooled_first = pool_context(context, mask)
-            if self._pooled_first is None:
-                raise ValueError(
-                    "ProgressVLA needs the t = 0 observation first; call reset() and start at t = 0"
-                )
-            pooled_first = self._pooled_first
-        noise = torch.randn((1, self.horizon, ACTION_DIM), generator=self.generator)
+            pooled = pool_context(context, mask)
+            for i in range(count):
+                if int(histories[i]["t"]) == 0:
+                    episodes[i].pooled_first = pooled[i : i + 1].clone()
+                if episodes[i].pooled_first is None:
+                    raise ValueError(
+                        "ProgressVLA needs the t = 0 observation first; start each episode at t = 0"
+                    )
+            pooled_first = torch.cat([episodes[i].pooled_first for i in rows])
+        shape = (1, self.horizon, ACTION_DIM)
+        noise = torch.cat(
+            [torch.randn(shape, generator=episodes[i].generator) for i in range(count)]
+            + [torch.zeros((len(rows) - count, *shape[1:]))]
+        )
         chunk, outputs = self.model.sample(cond, noise, self.flow_steps, pooled_first)
-        actions = self.normalizer.unnormalize("action", chunk)[0].clamp(-1.0, 1.0).numpy().astype(np.float32)
+        actions = self.normalizer.unnormalize("action", chunk).clamp(-1.0, 1.0).numpy().astype(np.float32)
         if outputs[0].pi is None:
-            return actions, None
-        routing = {
-            "weights": torch.cat([o.pi_sparse for o in outputs]).numpy(),
-            "probs": torch.cat([o.pi for o in outputs]).numpy(),
-            "topk": torch.cat([o.topk for o in outputs]).numpy(),
-            "tau": np.array([1.0 - i / self.flow_steps for i in range(self.flow_steps)], dtype=np.float32),
-        }
-        return actions, routing
+            return [(actions[i], None) for i in range(count)]
+        tau = np.array([1.0 - i / self.flow_steps for i in range(self.flow_steps)], dtype=np.float32)
+        weights = torch.stack([o.pi_sparse for o in outputs], dim=1).numpy()  # (B, N, M)
+        probs = torch.stack([o.pi for o in outputs], dim=1).numpy()
+        topk = torch.stack([o.topk for o in outputs], dim=1).numpy()
+        return [
+            (actions[i], {"weights": weights[i], "probs": probs[i], "topk": topk[i], "tau": tau})
+            for i in range(count)
+        ]
 
 
 def load_policy(checkpoint_path: str | Path, force_experts: list[int] | None = None) -> Policy:

@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from collections import OrderedDict
 from typing import Any, ClassVar
 
 import numpy as np
 
 from pamae.models.phase import finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
+from pamae.tasks.lean_control import LeanControl
 
 # isort: split
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
@@ -37,6 +39,7 @@ from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
+ACTION_DIM = 7  # OSC_POSE delta (6) + gripper (1)
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
@@ -64,12 +67,20 @@ class PamaeTask(ManipulationEnv):
         hard_reset: bool = False,
         seed: int = 0,
         randomization: float = 1.0,
+        observations: bool = True,
         **kwargs: Any,
     ) -> None:
         if not 0.0 < float(randomization) <= 1.0:
             raise ValueError(f"{type(self).__name__}: randomization must be in (0, 1], got {randomization}")
+        if use_camera_obs and not observations:
+            raise ValueError(f"{type(self).__name__}: use_camera_obs=True needs observations=True")
+        # False: reset() and step() return an empty observation dict and robosuite's observable
+        # sampling (every physics substep) is skipped; for callers that read the state directly
+        self.observations = bool(observations)
         self.randomization = float(randomization)
         self.camera_size = int(camera_size)
+        self._lean: LeanControl | None = None
+        self._renderer_owner: PamaeTask | None = None
         self._episode_rng_seed = seed
         if has_offscreen_renderer is None:
             has_offscreen_renderer = use_camera_obs
@@ -89,8 +100,10 @@ class PamaeTask(ManipulationEnv):
             seed=seed,
             **kwargs,
         )
-        if self.action_dim != 7:
-            raise RuntimeError(f"{type(self).__name__}: expected a 7-D action, got {self.action_dim}")
+        if self.action_dim != ACTION_DIM:
+            raise RuntimeError(
+                f"{type(self).__name__}: expected a {ACTION_DIM}-D action, got {self.action_dim}"
+            )
         substeps = self.control_timestep / self.model_timestep
         if abs(substeps - round(substeps)) > 1e-9:  # robosuite would silently run int(substeps)
             raise ValueError(
@@ -143,6 +156,7 @@ class PamaeTask(ManipulationEnv):
 
     def _reset_internal(self) -> None:
         super()._reset_internal()
+        self._lean = None  # robosuite builds new controllers at every reset
         if not self.deterministic_reset:
             self._ep_meta = self._sample_episode(self.rng)
             if "instruction" not in self._ep_meta:
@@ -150,6 +164,44 @@ class PamaeTask(ManipulationEnv):
             json.dumps(self._ep_meta)  # fail early if the meta cannot be stored
             self._apply_episode(self._ep_meta, self.rng)
         self.sim.forward()
+
+    def _pre_action(self, action, policy_step: bool = False) -> None:
+        """The arm and gripper commands of one physics substep, through `LeanControl`.
+
+        The same control law as robosuite's `robot.control` (bitwise), at about a quarter of
+        the cost of an env step. Not kept: the robot's history buffers (`recent_qpos`,
+        `recent_ee_*`, ...) that only robosuite's energy/force-integral properties read; no
+        observable or reward of these tasks uses them. A controller configuration that
+        `LeanControl` does not cover runs robosuite's own path.
+        """
+        if self._lean is None:
+            if not LeanControl.supports(self):
+                super()._pre_action(action, policy_step)
+                return
+            self._lean = LeanControl(self)
+        if policy_step:
+            if len(action) != ACTION_DIM:
+                raise ValueError(
+                    f"{type(self).__name__}: expected a {ACTION_DIM}-D action, got {len(action)}"
+                )
+            self._lean.set_goal(action)
+        self._lean.apply(new_goal=policy_step)
+
+    def _update_observables(self, force: bool = False) -> None:
+        if self.observations:
+            super()._update_observables(force)
+
+    def _get_observations(self, force_update: bool = False) -> OrderedDict:
+        if not self.observations:
+            return OrderedDict()
+        return super()._get_observations(force_update)
+
+    def _post_action(self, action) -> tuple[float, bool, dict]:
+        """Reward, done and info of a step; the success predicate runs once, and info["success"]
+        carries it, so a rollout loop need not evaluate it again."""
+        success = bool(self._check_success())
+        self.done = (self.timestep >= self.horizon) and not self.ignore_done
+        return float(success), self.done, {"success": success}
 
     def edit_model_xml(self, xml_str: str) -> str:
         """Cheap software rendering: no MSAA, small shadow maps, no reflections, tight buffer."""
@@ -244,11 +296,42 @@ class PamaeTask(ManipulationEnv):
 
     def render_cameras(self) -> dict[str, np.ndarray]:
         """Upright RGB images (H, W, 3) uint8 from both cameras at `camera_size`."""
+        if self._renderer_owner is not None:
+            return self._render_through(self._renderer_owner)
         images = {}
         for cam in self.camera_names:
             image = self.sim.render(camera_name=cam, width=self.camera_size, height=self.camera_size)
             images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
         return images
 
+    def borrow_renderer(self, owner: PamaeTask) -> None:
+        """Render this env's cameras with `owner`'s offscreen context instead of one of its own.
+
+        Why: building a MuJoCo render context takes about a second on a software rasterizer
+        (it uploads every mesh and texture), and lockstep evaluation runs one env per trial.
+        What a context holds is the same for every env of a task: an episode only moves
+        fixtures (`body_pos`, `body_quat`), which the scene reads from this env's model and
+        data at each render. Images are bitwise those of an own context (tests/test_eval.py).
+        """
+        if type(owner) is not type(self) or owner.camera_size != self.camera_size:
+            raise ValueError(
+                f"{type(self).__name__} ({self.camera_size} px) cannot borrow the renderer of "
+                f"{type(owner).__name__} ({owner.camera_size} px): task and camera size must match"
+            )
+        if owner.sim._render_context_offscreen is None:
+            name = type(owner).__name__
+            raise ValueError(f"{name} has no offscreen renderer to lend (has_offscreen_renderer=False)")
+        self._renderer_owner = owner
+
+    def _render_through(self, owner: PamaeTask) -> dict[str, np.ndarray]:
+        context = owner.sim._render_context_offscreen
+        lent = context.model, context.data
+        context.model, context.data = self.sim.model, self.sim.data
+        try:
+            return owner.render_cameras()
+        finally:
+            context.model, context.data = lent
+
     def reward(self, action=None) -> float:
+        """Sparse: 1 when the task is solved (what `step` returns; its info has "success")."""
         return float(self._check_success())

@@ -26,7 +26,7 @@ def check_expert(
 ) -> dict:
     """Run the expert on seeds start..start+num_seeds-1 and summarise the outcome."""
     spec = get_task(task_id)
-    env = make_env(task_id, randomization=randomization)
+    env = make_env(task_id, randomization=randomization, observations=False)
     expert = spec.expert_cls(env)
     lengths, failures, warnings, steps = [], [], 0, 0
     started = time.perf_counter()

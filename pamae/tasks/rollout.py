@@ -74,8 +74,8 @@ def run_expert_episode(
         action = np.asarray(expert.act(), dtype=np.float32)
         record.stages.append(expert.stage)
         record.actions.append(action)
-        env.step(action.astype(np.float64))
-        if env._check_success():
+        _, _, _, info = env.step(action.astype(np.float64))
+        if info["success"]:
             record.success = True
             break
     record.mujoco_warnings = mujoco_warning_count(env) - warnings_before

@@ -19,6 +19,7 @@ rule evaluate:
         randomization=RANDOMIZATION,
         labels=config["phase_labels"],
         action_noise=lambda w: action_noise(w.method),
+        batch=f"--batch {SCALE_CFG['eval']['batch']}" if SCALE_CFG["eval"].get("batch") else "",
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
@@ -30,7 +31,7 @@ rule evaluate:
         " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
         " --eval-seed-start {params.seed_start} --randomization {params.randomization} --delta-g {params.labels[delta_g]}"
         " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]} --action-noise {params.action_noise}"
-        " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
+        " {params.batch} --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
 
 
 rule method_summary:

@@ -41,6 +41,7 @@ $defs:
       trials: {type: integer, minimum: 1}
       execute: {type: integer, minimum: 1}
       max_steps: {type: [integer, "null"], minimum: 1}
+      batch: {type: [integer, "null"], minimum: 1}
   model:
     type: object
     additionalProperties: false

@@ -1,0 +1,195 @@
+"""Every benchmark script runs at a tiny size on the current code and prints what it claims.
+
+Each script runs as a subprocess, as a user runs it; its inputs (demo stores, a checkpoint,
+Snakemake benchmark files) are built tiny here. expert_specialization.py and
+validation_pairs.py have theirs in test_validation.py.
+"""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from _policy_data import make_stores, run_train, tiny_config
+
+from pamae.config import load_config
+from pamae.data.collect import collect
+from pamae.data.render import render_store
+from pamae.data.store import read_store
+from pamae.models.config import BACKBONES, KINDS, MethodConfig, ModelConfig
+
+torch.set_num_threads(1)
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+TASK = "table_cleaning"  # the shortest time limit (150 steps)
+NUMBER = r"(-?\d+(?:\.\d+)?)"
+
+
+def run_script(script: str, *args, cwd: Path) -> list[str]:
+    """The script's printed lines; it must exit 0."""
+    command = [sys.executable, str(BENCHMARKS / script), *map(str, args)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=cwd)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout.splitlines()
+
+
+def match(pattern: str, line: str) -> tuple[str, ...]:
+    found = re.fullmatch(pattern, line)
+    assert found, f"{line!r} does not match {pattern!r}"
+    return found.groups()
+
+
+@pytest.fixture(scope="module")
+def sim_demo(tmp_path_factory):
+    """One expert demo of TASK: its raw store (under demos/) and its rendered copy."""
+    root = tmp_path_factory.mktemp("sim")
+    collect(TASK, 1, seed=0, out=root / "demos" / TASK, show_progress=False)
+    render_store(root / "demos" / TASK, root / "rendered" / TASK, 32, show_progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A one-step pretrained pi0 on a synthetic store: any checkpoint load_policy accepts."""
+    root = tmp_path_factory.mktemp("policy")
+    demos, _ = make_stores(root, count=1)
+    run_train(tiny_config(root / "config.yaml", pretrain_steps=1), "pretrain", "pi0", root / "pre", demos)
+    return root / "pre" / "model.pt"
+
+
+def test_bench_models_prints_latency_and_throughput_of_every_method_kind(tmp_path):
+    config = load_config(scale="smoke")
+    cfg = ModelConfig.from_config(config, "smoke")
+    lines = run_script(
+        "bench_models.py", "--scale", "smoke", "--repeats", "1", "--train-steps", "1", cwd=tmp_path
+    )
+    assert lines[0].startswith("scale smoke, torch ") and lines[0].endswith(", 1 thread(s)")
+    assert (
+        lines[1] == f"inference latency per chunk (batch 1, {cfg.flow_steps} flow steps, H={cfg.horizon}), ms"
+    )
+    pair = rf"\s+dense\s+{NUMBER}\s+PAMAE\s+{NUMBER}\s+ratio {NUMBER}x"
+    for i, backbone in enumerate(BACKBONES):
+        full, gen, sparse = lines[2 + 3 * i : 5 + 3 * i]
+        pamae = MethodConfig.from_config(config, f"pamae_{backbone}")
+        for line, part in ((full, "full chunk:"), (gen, "action gen:")):
+            dense_ms, pamae_ms, ratio = map(float, match(rf"\s+{backbone}\s+{part}{pair}", line))
+            assert dense_ms > 0 and pamae_ms > 0
+            assert ratio == pytest.approx(pamae_ms / dense_ms, abs=0.01)
+        top_k = (
+            rf"\s+{backbone}\s+action gen: top-{pamae.top_k} sparse\s+{NUMBER}\s+all {pamae.experts} experts"
+        )
+        sparse_ms, all_ms, ratio = map(float, match(rf"{top_k}\s+{NUMBER}\s+ratio {NUMBER}x", sparse))
+        assert sparse_ms == pamae_ms and all_ms > 0  # the same PAMAE timing as the line above
+        assert ratio == pytest.approx(sparse_ms / all_ms, abs=0.01)
+    rest = lines[2 + 3 * len(BACKBONES) :]
+    train = config["scales"]["smoke"]["train"]
+    pre, fine = train["pretrain"]["batch_size"], train["finetune"]["batch_size"]
+    assert rest[0] == (
+        f"training throughput, frames/s (pretrain batch {pre} frames; "
+        f"fine-tune batch {fine} pairs = {2 * fine} frames)"
+    )
+    rows = [line.split() for line in rest[1:]]
+    assert [row[:2] for row in rows[: len(BACKBONES)]] == [["pretrain", b] for b in BACKBONES]
+    finetuned = [row[1] for row in rows[len(BACKBONES) :]]
+    assert all(row[0] == "fine-tune" and row[3:] == ["(cached", "context)"] for row in rows[len(BACKBONES) :])
+    assert {MethodConfig.from_config(config, name).kind for name in finetuned} == set(KINDS)
+    assert all(float(row[2]) > 0 for row in rows)
+
+
+def test_bench_data_prints_collect_and_render_rates(tmp_path):
+    lines = run_script("bench_data.py", "--tasks", TASK, "--episodes", "1", "--size", "16", cwd=tmp_path)
+    assert lines[0].split()[:3] == ["task", "collect", "steps/s"] and lines[0].endswith(
+        "(size 16, 2 cameras)"
+    )
+    assert len(lines) == 2
+    collect_rate, render_rate = map(float, match(rf"{TASK}\s+{NUMBER}\s+{NUMBER}", lines[1]))
+    assert collect_rate > 0 and render_rate > 0
+
+
+SNAKEMAKE_HEADER = "s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time\n"
+
+
+def write_benchmark(path: Path, wall_s: float, cpu_s: float) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(SNAKEMAKE_HEADER + f"{wall_s}\t0:00:00\t1\t1\t1\t1\t0\t0\t50\t{cpu_s}\n")
+
+
+def test_stage_times_sums_each_stage_and_names_a_missing_run(tmp_path):
+    root = tmp_path / "results" / "benchmarks"
+    write_benchmark(root / "collect" / "drawer_cycle.tsv", 30, 24)
+    write_benchmark(root / "collect" / "nested" / "lid_open.tsv", 90, 96)
+    write_benchmark(root / "train" / "pi0" / "seed0.tsv", 600, 1200)
+    lines = run_script("stage_times.py", "--results", tmp_path / "results", cwd=tmp_path)
+    assert lines[0].split() == ["jobs", "wall_min", "cpu_min", "longest_min"]
+    assert [line.split() for line in lines[2:4]] == [
+        ["collect", "2", "2.0", "2.0", "1.5"],
+        ["train", "1", "10.0", "20.0", "10.0"],
+    ]
+    assert lines[4] == "total: 12.0 min summed job wall, 22.0 min CPU"
+    command = [sys.executable, str(BENCHMARKS / "stage_times.py"), "--results", str(tmp_path / "none")]
+    missing = subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert missing.returncode != 0 and "no benchmark files under" in missing.stderr
+
+
+def test_replay_demos_solves_the_demos_own_start_state(sim_demo, tmp_path):
+    """Trial 0 is the demo's own seed, so replaying its actions blind must succeed there."""
+    seed = int(read_store(sim_demo / "demos" / TASK).episodes["seed"].iloc[0])
+    args = ["--demos", sim_demo / "demos", "--replays", "1", "--trials", "2", "--eval-seed-start", seed]
+    lines = run_script("replay_demos.py", *args, cwd=tmp_path)
+    assert len(lines) == 2
+    percent, solved = match(rf"{TASK}\s+replayed blind:\s+{NUMBER} % \((\d)/2 per demo\)", lines[0])
+    assert int(solved) >= 1 and float(percent) == 50.0 * int(solved)
+    (average,) = match(rf"average\s+{NUMBER} %", lines[1])
+    assert float(average) == float(percent)
+
+
+def test_closed_loop_vs_demo_starts_on_the_demo_and_prints_every_step(sim_demo, checkpoint, tmp_path):
+    store = read_store(sim_demo / "rendered" / TASK)
+    episode = store.episodes.iloc[0]
+    args = ["--policy", checkpoint, "--task", TASK, "--store", sim_demo / "rendered" / TASK]
+    lines = run_script("closed_loop_vs_demo.py", *args, "--max-steps", "24", "--every", "10", cwd=tmp_path)
+    head = rf"{TASK}, demo episode 0 \(seed {int(episode['seed'])}, {int(episode['length'])} steps\): "
+    success, steps = match(head + r"policy success (True|False) after (\d+) steps", lines[0])
+    assert int(steps) <= 24 and (success == "True" or int(steps) == 24)
+    assert lines[1].split()[:3] == ["step", "to", "demo(t)"]
+    row = rf"\s+(\d+)\s+{NUMBER} cm\s+{NUMBER} cm \(\s*(\d+)\)\s+{NUMBER}\s+{NUMBER}"
+    rows = [match(row, line) for line in lines[2:]]
+    assert [int(r[0]) for r in rows] == list(range(0, int(steps), 10))
+    for _, to_demo, to_nearest, frame, _, _ in rows:
+        assert float(to_demo) >= float(to_nearest) >= 0 and 0 <= int(frame) < int(episode["length"])
+    # step 0 is the demo's own start state: no gap, and the same gripper opening
+    _, to_demo, to_nearest, frame, gripper, demo_gripper = rows[0]
+    assert float(to_demo) == float(to_nearest) == 0.0 and int(frame) == 0 and gripper == demo_gripper
+
+
+def test_bench_env_prints_both_control_paths_and_the_floor(tmp_path):
+    lines = run_script("bench_env.py", "--tasks", TASK, "--steps", "3", "--repeats", "1", cwd=tmp_path)
+    assert lines[0] == "zero-action env steps/s, best of 1 x 3 steps"
+    assert lines[1].split() == ["task", "robosuite", "ours", "floor", "speed-up", "x", "floor"]
+    before, after, floor, speedup, over = map(
+        float, match(rf"{TASK}\s+{NUMBER}\s+{NUMBER}\s+{NUMBER}\s+{NUMBER}x\s+{NUMBER}x", lines[2])
+    )
+    assert min(before, after, floor) > 0
+    assert speedup == pytest.approx(after / before, rel=0.05, abs=0.01)  # of the unrounded rates
+    assert over == pytest.approx(floor / after, rel=0.05, abs=0.01)
+
+
+def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_path):
+    args = ["--policy", checkpoint, "--task", TASK, "--trials", "3", "--batch", "2", "--max-steps", "6"]
+    lines = run_script("bench_eval.py", *args, cwd=tmp_path)
+    head = f"task {TASK}, 3 trials, 18 env steps, execute 8, 32 px, method pi0, batch 2; "
+    assert lines[0] == head + "same episode table: True"
+    before_s, before_rate = map(float, match(rf"before :\s+{NUMBER} s\s+{NUMBER} episodes/s", lines[1]))
+    now_s, now_rate, ratio = map(
+        float, match(rf"now    :\s+{NUMBER} s\s+{NUMBER} episodes/s  \({NUMBER}x\)", lines[2])
+    )
+    assert before_rate == pytest.approx(3 / before_s, rel=0.05) and now_rate == pytest.approx(
+        3 / now_s, rel=0.05
+    )
+    assert ratio == pytest.approx(before_s / now_s, rel=0.05)
+    assert re.fullmatch(rf"zero actions, same steps: {NUMBER} s; .*policy overhead -?\d+%", lines[3]), lines[
+        3
+    ]
+    parts = dict(re.findall(r"(env building|rendering|policy inference|env steps) (\d+\.\d) s", lines[4]))
+    assert parts.keys() == {"env building", "rendering", "policy inference", "env steps"}
