@@ -87,3 +87,53 @@ def test_rows_stored_out_of_order_are_sorted_with_their_images(stores, tmp_path)
     data = DemoData([tmp_path / "shuffled"], load_images=True)
     reference = DemoData([stores[0][0]], load_images=True)
     assert torch.equal(data.images, reference.images) and torch.equal(data.action, reference.action)
+
+
+def per_batch_frames(ds: FrameDataset, index: torch.Tensor) -> dict[str, torch.Tensor]:
+    """`FrameDataset.frames` as it was computed batch by batch before the frame table (issue 14):
+    the table must give these batches bit for bit, so training results do not change."""
+    d = ds.data
+    episode = d.episode[index]
+    start, stop = d.episode_start[episode], ds.episode_stop[episode]
+    steps = index[:, None] + torch.arange(ds.horizon)[None, :]
+    mask = steps < stop[:, None]
+    steps = torch.minimum(steps, stop[:, None] - 1)
+    future = torch.minimum(index + ds.horizon, stop - 1)
+    return {
+        "index": index,
+        "state": d.state[index],
+        "actions": d.action[steps],
+        "action_mask": mask,
+        "phi": ds.phi[index],
+        "phase": d.phase[index],
+        "tokens": ds.episode_tokens[episode],
+        "progress": (index - start).float() / (stop - start - 1).clamp_min(1).float(),
+        "first_index": start,
+        "future_index": future,
+        "future_progress": (future - start).float() / (stop - start - 1).clamp_min(1).float(),
+        "images": d.images[index],
+    }
+
+
+def test_batches_are_the_per_batch_computation_bit_for_bit(stores):
+    demos, labels = stores
+    data = DemoData(demos, labels, load_images=True)
+    for k, source in enumerate(data.sources):  # every decoded image is PIL's own decoding
+        frames = read_store(demos[k]).frames.sort_values(["episode_index", "frame_index"])
+        for camera, key in enumerate(("observation.images.agentview", "observation.images.wrist")):
+            expected = np.stack([np.asarray(Image.open(io.BytesIO(b)).convert("RGB")) for b in frames[key]])
+            np.testing.assert_array_equal(data.images[source.start : source.stop, camera].numpy(), expected)
+    ds = PairDataset(data, WordTokenizer.build(data.instructions), horizon=4, max_tokens=8, t95=data.t95())
+    everything = torch.arange(data.num_frames)  # every episode end, with its padded chunks
+    shuffled = torch.randperm(data.num_frames, generator=torch.Generator().manual_seed(0))[:7]
+    for index in (everything, shuffled, shuffled[:1]):
+        got, want = ds.frames(index), per_batch_frames(ds, index)
+        assert list(got) == list(want)
+        for key in want:
+            assert got[key].dtype == want[key].dtype and torch.equal(got[key], want[key]), key
+    pair = ds.__getitems__([0, 5, 2])
+    cur = ds.current[torch.tensor([0, 5, 2])]
+    for key, value in per_batch_frames(ds, cur).items():
+        assert torch.equal(pair["cur"][key], value) and torch.equal(
+            pair["prev"][key], per_batch_frames(ds, cur - 1)[key]
+        )

@@ -13,7 +13,7 @@ from pamae.config import load_config
 from pamae.data.dataset import DemoData, PairDataset
 from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
 from pamae.models.config import STATE_DIM, MethodConfig
-from pamae.models.context import LiveContext, compute_contexts
+from pamae.models.context import ContextCache, LiveContext, compute_contexts
 from pamae.models.objective import finetune_loss, pretrain_loss
 from pamae.models.policy import load_policy
 from pamae.models.schedule import loss_weights
@@ -264,3 +264,14 @@ def test_new_heads_get_their_own_learning_rate(world):
     assert all(named[id(p)].startswith("action.") for p in pretrained["params"])  # backbone frozen
     total = len(pretrained["params"]) + len(heads["params"])
     assert total == sum(p.requires_grad for p in model.parameters())
+
+
+def test_cache_rows_are_those_of_plain_indexing():
+    """ContextCache gathers with index_select (issue 14): the rows, repeats included, are bitwise
+    those of context[index]."""
+    g = torch.Generator().manual_seed(0)
+    cache = ContextCache(torch.randn(50, 6, 8, generator=g), torch.rand(50, 6, generator=g) > 0.3)
+    index = torch.tensor([49, 0, 7, 7, 13])
+    context, mask = cache(index)
+    assert torch.equal(context, cache.context[index]) and torch.equal(mask, cache.mask[index])
+    assert context.is_contiguous() and mask.dtype == torch.bool

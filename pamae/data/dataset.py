@@ -2,9 +2,10 @@
 frame pairs (t-1, t) of one episode for fine-tuning (L_smooth needs both frames).
 
 All stores are concatenated into one frame table with global indices; images are decoded
-from PNG once per store into one uint8 tensor (N, 2, S, S, 3), never per item. Items are
-dicts of tensors; `__getitems__` gathers a whole batch with tensor indexing (torch's
-DataLoader uses it when present), which is what the training loop calls.
+from PNG once per store into one uint8 tensor (N, 2, S, S, 3), never per item; the fields
+below are computed once for every frame into a table (N, ...). Items are dicts of tensors;
+`__getitems__` gathers a whole batch of table rows (torch's DataLoader uses it when present),
+which is what the training loop calls.
 
 Per frame t (frame t holds the observation before action t):
     actions      a_t .. a_{t+H-1} (H, 7), the last action repeated past the episode end,
@@ -257,34 +258,41 @@ class FrameDataset(Dataset):
         self.episode_stop = data.episode_start + data.lengths
         self.episodes = torch.ones(len(data.lengths), dtype=torch.bool) if episodes is None else episodes
         self.items = data.frames_of(self.episodes)
+        self.table = self._frame_table()
 
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def frames(self, index: torch.Tensor, images: bool = True) -> dict[str, torch.Tensor]:
-        """A batch of frames by global index (B,)."""
+    def _frame_table(self) -> dict[str, torch.Tensor]:
+        """Every item field of every frame (N, ...), computed once, so that a batch is one row
+        gather per field (`index_select`) instead of about twenty small tensor ops."""
         d = self.data
-        episode = d.episode[index]
+        index = torch.arange(d.num_frames)
+        episode = d.episode
         start, stop = d.episode_start[episode], self.episode_stop[episode]
         steps = index[:, None] + torch.arange(self.horizon)[None, :]
         mask = steps < stop[:, None]
         steps = torch.minimum(steps, stop[:, None] - 1)
         future = torch.minimum(index + self.horizon, stop - 1)
-        batch = {
-            "index": index,
-            "state": d.state[index],
+        return {
+            "state": d.state,
             "actions": d.action[steps],
             "action_mask": mask,
-            "phi": self.phi[index],
-            "phase": d.phase[index],
+            "phi": self.phi,
+            "phase": d.phase,
             "tokens": self.episode_tokens[episode],
             "progress": (index - start).float() / (stop - start - 1).clamp_min(1).float(),
             "first_index": start,
             "future_index": future,
             "future_progress": (future - start).float() / (stop - start - 1).clamp_min(1).float(),
         }
-        if images and d.images is not None:
-            batch["images"] = d.images[index]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def frames(self, index: torch.Tensor, images: bool = True) -> dict[str, torch.Tensor]:
+        """A batch of frames by global index (B,): rows of the frame table (and the images)."""
+        batch = {"index": index, **{key: column.index_select(0, index) for key, column in self.table.items()}}
+        if images and self.data.images is not None:
+            # whole-row copies: images[index] goes element by element, 10x slower here
+            batch["images"] = self.data.images.index_select(0, index)
         return batch
 
     def __getitems__(self, ids: list[int]) -> dict[str, torch.Tensor]:
