@@ -30,13 +30,15 @@ import numpy as np
 import torch
 
 import pamae.eval
+from pamae.config import load_config
 from pamae.eval import evaluate
 from pamae.models.policy import Policy, load_policy
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.lean_control import robosuite_control
 
-THRESHOLDS = {"delta_g": 0.02, "delta_v": 0.003, "delta_c": 0.85}
-EVAL_SEED_START = 1_000_000
+CONFIG = load_config()  # the default scale's phase labeler, trial seeds and randomization
+THRESHOLDS = CONFIG["phase_labels"]
+EVAL_SEED_START = CONFIG["eval_seed_start"]
 
 
 @contextmanager
@@ -115,7 +117,10 @@ def main() -> None:
     parser.add_argument("--task", default="shelf_insert")
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--execute", type=int, default=8)
-    parser.add_argument("--randomization", type=float, default=0.1, help="the cpu scale's (config.yaml)")
+    randomization = CONFIG["scales"][CONFIG["scale"]]["data"]["randomization"]
+    parser.add_argument(
+        "--randomization", type=float, default=randomization, help="default: the config's default scale's"
+    )
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's time limit")
     parser.add_argument("--batch", type=int, default=None, help="trials in lockstep now (default: all)")
     args = parser.parse_args()

@@ -182,26 +182,25 @@ def run_episodes(
         observations, histories, ready = [], [], []
         for trial in running:
             try:
-                histories.append(trial.history())
-                observations.append(observe(trial.env, policy))
-                ready.append(trial)
+                history, obs = trial.history(), observe(trial.env, policy)
             except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
-                histories = histories[: len(ready)]
                 trial.fail(err)
+                continue
+            histories.append(history)
+            observations.append(obs)
+            ready.append(trial)
         if ready:
             try:
                 chunks = policy.predict_chunks(observations, histories, [trial.memory for trial in ready])
             except Exception as err:  # noqa: BLE001 - fails the trials of this call, not the job
-                chunks = [None] * len(ready)
                 for trial in ready:
                     trial.fail(err)
-            for trial, chunk in zip(ready, chunks, strict=True):
-                if chunk is None:
-                    continue
-                try:
-                    trial.execute(*chunk, execute, max_steps)
-                except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
-                    trial.fail(err)
+            else:
+                for trial, (actions, routing) in zip(ready, chunks, strict=True):
+                    try:
+                        trial.execute(actions, routing, execute, max_steps)
+                    except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
+                        trial.fail(err)
         for slot, trial in enumerate(slots):
             if trial is not None and not trial.running(max_steps):
                 finish(trial)

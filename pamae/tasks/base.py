@@ -29,6 +29,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pamae.models.config import ACTION_DIM
 from pamae.models.phase import finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
 from pamae.tasks.lean_control import LeanControl
@@ -39,7 +40,6 @@ from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
-ACTION_DIM = 7  # OSC_POSE delta (6) + gripper (1)
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3

@@ -134,18 +134,14 @@ class LeanControl:
         if reason:
             raise ValueError(f"{type(env).__name__}: lean control {reason}")
         robot = env.robots[0]
-        self.robot = robot
         self.arm = robot.part_controllers[ARM]
         self.grip = robot.part_controllers[f"{ARM}_gripper"]
         self.gripper_model = robot.gripper[ARM]
-        self.sim = env.sim
         self._model = env.sim.model._model
         self._data = env.sim.data._data
         model = env.sim.model
         self._ref_site = model.site_name2id(self.arm.ref_name)
         self._base_site = model.site_name2id(f"{self.arm.naming_prefix}{self.arm.part_name}_center")
-        self._qpos_index = _as_index(self.arm.qpos_index)
-        self._qvel_index = _as_index(self.arm.qvel_index)
         self._arm_actuators = _as_index(robot._ref_actuators_indexes_dict[ARM])
         self._grip_actuators = _as_index(robot._ref_actuators_indexes_dict[f"{ARM}_gripper"])
         ctrlrange = model.actuator_ctrlrange
@@ -167,7 +163,7 @@ class LeanControl:
             arm.ref_pos, arm.ref_ori_mat, arm.ref_pos_vel, arm.ref_ori_vel,
             arm.J_pos, arm.J_ori, arm.J_full, self._mass, self._joint_pos, self._joint_vel,
         )  # fmt: skip
-        qpos, qvel = self._qpos_index, self._qvel_index
+        qpos, qvel = _as_index(arm.qpos_index), _as_index(arm.qvel_index)  # slices (supported)
         self._dofs = (qpos.start, qpos.stop, qvel.start, qvel.stop)
         # views into mjData (fixed buffers): reading an attribute of MjData builds a new view
         data = self._data
@@ -176,9 +172,11 @@ class LeanControl:
         self._site_pos, self._site_mat = data.site_xpos[self._ref_site], data.site_xmat[self._ref_site]
 
     def _adopt_controller_state(self) -> None:
-        """Move the controller's mass matrix and joint state into our arrays (after a reset,
-        robosuite's first control step uses what its reset computed)."""
+        """Move the controller's mass matrix and joint state into our arrays, once: after a
+        reset robosuite's first control step uses what its reset computed."""
         arm = self.arm
+        if arm.mass_matrix is self._mass:
+            return
         self._mass[:, :] = arm.mass_matrix
         self._joint_pos[:] = arm.joint_pos
         self._joint_vel[:] = arm.joint_vel
