@@ -13,6 +13,9 @@ min_version("9.0")
 configfile: Path(workflow.basedir) / "config.yaml"
 
 
+report: "workflow/report/workflow.rst"
+
+
 include: "workflow/rules/common.smk"
 
 
@@ -26,14 +29,15 @@ include: "workflow/rules/train.smk"
 include: "workflow/rules/eval.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/validation.smk"
+include: "workflow/rules/video.smk"
 
 
 rule data:
     input:
         expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
         expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
-        "reports/data_summary.csv",
-        "reports/figures/tasks.png",
+        f"{REPORTS}/data_summary.csv",
+        f"{REPORTS}/figures/tasks.png",
 
 
 rule all:
@@ -42,5 +46,6 @@ rule all:
         rules.report.output,
         rules.figures.output,
         rules.validation_report.output,
-        "reports/params.csv",
+        rules.videos.input,
+        f"{REPORTS}/params.csv",
     default_target: True

@@ -5,6 +5,10 @@
 
 scale: cpu
 
+# The scale whose tables and figures are committed under reports/; a run at any other scale
+# writes its own under results/<scale>/reports/ and never touches reports/.
+published_scale: cpu
+
 # Base seed: pretraining uses it, fine-tuning seed i (i < scales.<S>.eval.seeds) uses seed + i,
 # and evaluation trial t of training seed s starts from env seed eval_seed_start + s * trials + t.
 seed: 0
@@ -51,6 +55,7 @@ scales:
     # max_steps: episode time limit (null: the task's own horizon); batch: trials run in lockstep
     # by one process, one policy call per re-plan (null: all of them; results do not depend on it)
     eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48, batch: null}
+    resources: {default: {mem_mb: 2000, runtime: 10}}
   cpu:
     data:
       demos_per_task: 60
@@ -91,6 +96,17 @@ scales:
     # 10; docs/protocol.md), inside the paper's 5-9 point gains. Batches of 10: a batch of 50
     # builds 50 envs (~0.3 s each) for no faster a job (benchmarks/bench_eval.py --batch)
     eval: {seeds: 2, trials: 50, execute: 8, max_steps: null, batch: 10}
+    # what each job asks a scheduler for (profiles/slurm): MB of memory, minutes of run time;
+    # about 3x the largest figure measured on 2 cores (render 1.4 GB and 11 min, pretraining
+    # 45 min, a 50-trial evaluation 2 min); local runs schedule by --cores alone
+    resources:
+      default: {mem_mb: 2000, runtime: 15}
+      collect: {mem_mb: 2000, runtime: 30}
+      render: {mem_mb: 4000, runtime: 40}
+      pretrain: {mem_mb: 8000, runtime: 150}
+      finetune: {mem_mb: 6000, runtime: 30}
+      evaluate: {mem_mb: 4000, runtime: 20}
+      video: {mem_mb: 4000, runtime: 20}
   paper:
     data:
       demos_per_task: 200
@@ -117,6 +133,16 @@ scales:
       log_every: 50
       validation_episodes: 20
     eval: {seeds: 5, trials: 20, execute: 8, max_steps: null, batch: 10}
+    # not measured at this scale: scaled from the cpu scale's by image area and steps; the
+    # training rules run on CPU until the GPU path exists (issue 16)
+    resources:
+      default: {mem_mb: 4000, runtime: 30}
+      collect: {mem_mb: 4000, runtime: 120}
+      render: {mem_mb: 32000, runtime: 600}
+      pretrain: {mem_mb: 64000, runtime: 4320}
+      finetune: {mem_mb: 32000, runtime: 1440}
+      evaluate: {mem_mb: 16000, runtime: 240}
+      video: {mem_mb: 16000, runtime: 120}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).
 # horizon H: action chunk length; flow_steps N: Euler steps at sampling (dt = -1/N).
@@ -180,3 +206,10 @@ methods:
   pamae_pi0_no_phase: {<<: *pamae, lambda_phase: 0.0}     # -P: no L_phase
   # positive control: sigma from a pilot (docs/protocol.md): 0.05 cost 38% of pi0's successes
   pi0_noisy: {kind: control, of: pi0, action_noise: 0.05}
+
+# Rollout videos (`snakemake videos`, `pamae video`): for each of these methods and every task,
+# the first successful and the first failed evaluation trial by trial seed (over the evaluated
+# seeds), replayed exactly and written to <reports>/videos/<method>/<task>/; size: pixels per
+# camera side in the video (the policy still observes at the scale's image size); fps 20 = real
+# time at the 20 Hz control rate. Without this block there are no videos.
+videos: {methods: [pi0, pamae_pi0], size: 128, fps: 20}

@@ -78,6 +78,11 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     return obs
 
 
+# on_step(trial index, env): called after a trial's reset and after each of its executed steps,
+# to read the env (pamae.video records the sim states of a trial); it must not change the env
+StepHook = Callable[[int, PamaeTask], None]
+
+
 def failure_text(err: Exception) -> str:
     text = f"{type(err).__name__}: {err}".splitlines()[0][:300]
     return text + " | " + traceback.format_exc(limit=2).splitlines()[-1][:200]
@@ -90,8 +95,16 @@ class Trial:
     scene (`reset_episode`), the flow noise (`policy.new_episode`) and the action noise.
     """
 
-    def __init__(self, index: int, env: PamaeTask, policy: ChunkPolicy, env_seed: int, action_noise: float):
-        self.index, self.env = index, env
+    def __init__(
+        self,
+        index: int,
+        env: PamaeTask,
+        policy: ChunkPolicy,
+        env_seed: int,
+        action_noise: float,
+        on_step: StepHook | None = None,
+    ):
+        self.index, self.env, self.on_step = index, env, on_step
         self.log = EpisodeLog()
         self.prev_action: np.ndarray | None = None
         self.prev_gripper: float | None = None
@@ -99,6 +112,8 @@ class Trial:
             env.reset_episode(env_seed)
             self.memory = policy.new_episode(env_seed)
             self.noise = ActionNoise(action_noise, env_seed)
+            if on_step is not None:
+                on_step(index, env)
         except Exception as err:  # noqa: BLE001 - a scene that fails to reset is a failed episode
             self.fail(err)
 
@@ -129,6 +144,8 @@ class Trial:
             _, _, _, info = env.step(action)
             self.prev_action = action.astype(np.float32)  # a_{t-1} as executed, noise included
             log.steps += 1
+            if self.on_step is not None:
+                self.on_step(self.index, env)
             if info["success"]:
                 log.success = True
                 break
@@ -146,6 +163,7 @@ def run_episodes(
     max_steps: int,
     action_noise: float = 0.0,
     on_finished: Callable[[int, EpisodeLog], None] | None = None,
+    on_step: StepHook | None = None,
 ) -> list[EpisodeLog]:
     """Closed-loop episodes of `env_seeds`, up to len(envs) of them in lockstep.
 
@@ -153,7 +171,8 @@ def run_episodes(
     frees its env for the next seed. A trial's result does not depend on the batch it ran in
     (tests/test_eval.py runs the same trials one at a time and in batches). A simulator or
     policy failure ends the trials it touched as failures with the reason; it never stops the
-    job. `on_finished(index, log)` is called as each trial ends (progress bars).
+    job. `on_finished(index, log)` is called as each trial ends (progress bars); `on_step`
+    (see StepHook) after each trial's reset and executed steps (videos).
     """
     if not envs:
         raise ValueError("run_episodes needs at least one env")
@@ -170,7 +189,7 @@ def run_episodes(
         for slot, env in enumerate(envs):
             while slots[slot] is None and queue:
                 index = queue.pop(0)
-                trial = Trial(index, env, policy, env_seeds[index], action_noise)
+                trial = Trial(index, env, policy, env_seeds[index], action_noise, on_step)
                 if trial.running(max_steps):
                     slots[slot] = trial
                 else:

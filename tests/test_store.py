@@ -65,7 +65,7 @@ def test_round_trip_keeps_values_and_writes_lerobot_layout(tmp_path):
     store = read_store(tmp_path / "s")
     assert store.info["codebase_version"] == "v3.0"
     assert store.info["total_frames"] == 5 and store.info["total_episodes"] == 2
-    assert store.info["features"]["action"] == {"dtype": "float32", "shape": [7]}
+    assert store.info["features"]["action"] == {"dtype": "float32", "shape": [7], "names": None}
     assert store.info["features"]["sim_state"]["dtype"] == "float64"
     np.testing.assert_array_equal(store.vectors("action"), np.stack(frames["action"]))
     np.testing.assert_array_equal(store.vectors("sim_state"), np.stack(frames["sim_state"]))
@@ -77,17 +77,17 @@ def test_round_trip_keeps_values_and_writes_lerobot_layout(tmp_path):
 
 def test_existing_output_is_refused_without_overwrite(tmp_path):
     frames, episodes = synthetic_tables()
-    write_store(tmp_path / "s", {}, episodes, frames)
+    write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     with pytest.raises(FileExistsError, match="--overwrite"):
-        write_store(tmp_path / "s", {}, episodes, frames)
-    write_store(tmp_path / "s", {"note": "second"}, episodes, frames, overwrite=True)
+        write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
+    write_store(tmp_path / "s", {"fps": 20, "note": "second"}, episodes, frames, overwrite=True)
     assert read_store(tmp_path / "s").info["note"] == "second"
 
 
 def test_failed_write_leaves_nothing_behind(tmp_path):
     frames, episodes = synthetic_tables()
     with pytest.raises(StoreError, match="required columns"):
-        write_store(tmp_path / "s", {}, episodes, frames.drop(columns=["action"]))
+        write_store(tmp_path / "s", {"fps": 20}, episodes, frames.drop(columns=["action"]))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -98,7 +98,7 @@ def test_missing_directory_is_named(tmp_path):
 
 def test_missing_part_is_named(tmp_path):
     frames, episodes = synthetic_tables()
-    write_store(tmp_path / "s", {}, episodes, frames)
+    write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     (tmp_path / "s" / DATA_FILE).unlink()
     with pytest.raises(StoreError, match="file-000.parquet is missing"):
         read_store(tmp_path / "s")
@@ -106,7 +106,7 @@ def test_missing_part_is_named(tmp_path):
 
 def test_corrupt_parquet_is_reported(tmp_path):
     frames, episodes = synthetic_tables()
-    write_store(tmp_path / "s", {}, episodes, frames)
+    write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     (tmp_path / "s" / DATA_FILE).write_bytes(b"not parquet")
     with pytest.raises(StoreError, match="unreadable Parquet"):
         read_store(tmp_path / "s")
@@ -114,7 +114,7 @@ def test_corrupt_parquet_is_reported(tmp_path):
 
 def test_totals_that_disagree_are_reported(tmp_path):
     frames, episodes = synthetic_tables()
-    write_store(tmp_path / "s", {}, episodes, frames)
+    write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     info = json.loads((tmp_path / "s" / INFO_FILE).read_text())
     info["total_frames"] = 99
     (tmp_path / "s" / INFO_FILE).write_text(json.dumps(info))

@@ -6,8 +6,10 @@ figures and notebooks. Then the DAG is asked what a change would rerun.
 
 import os
 import re
+import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import nbformat
@@ -40,8 +42,15 @@ def override(workdir: Path, name: str, text: str) -> str:
     return str(path)
 
 
+def fresh_shell_path() -> str:
+    """PATH without the venv's bin: the shell of a user who never activated the venv."""
+    venv_bin = str(Path(sys.executable).parent)
+    return os.pathsep.join(p for p in os.environ["PATH"].split(os.pathsep) if p and p != venv_bin)
+
+
 def snakemake(workdir: Path, *args: str, config: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    # `.venv/bin/snakemake ...` from a fresh shell: the jobs must find `pamae` without PATH's help
+    env = dict(os.environ, PATH=fresh_shell_path())
     command = [
         sys.executable,
         "-m",
@@ -66,9 +75,14 @@ def planned_jobs(dry_run_output: str) -> dict[str, int]:
     return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", dry_run_output, re.M) if m[1] != "total"}
 
 
+def reports_of(workdir: Path) -> Path:
+    """Where a smoke run's tables go: beside its results, never the published reports/."""
+    return workdir / "results" / "smoke" / "reports"
+
+
 def numbers(workdir: Path) -> dict[str, pd.DataFrame]:
     return {
-        name: pd.read_csv(workdir / "reports" / name) for name in ("table1.csv", "success.csv", "routing.csv")
+        name: pd.read_csv(reports_of(workdir) / name) for name in ("table1.csv", "success.csv", "routing.csv")
     }
 
 
@@ -81,7 +95,7 @@ def smoke_run(tmp_path_factory):
 
 
 def test_smoke_data_covers_every_task(smoke_run):
-    summary = pd.read_csv(smoke_run / "reports" / "data_summary.csv")
+    summary = pd.read_csv(reports_of(smoke_run) / "data_summary.csv")
     assert summary["task"].tolist() == list(TASK_IDS)
     assert (summary["scale"] == "smoke").all()
     assert (summary["episodes"] == 2).all()
@@ -98,7 +112,7 @@ def test_smoke_data_covers_every_task(smoke_run):
 
 
 def test_validation_loss_is_reported_for_every_trained_method(smoke_run):
-    validation = pd.read_csv(smoke_run / "reports" / "validation.csv")
+    validation = pd.read_csv(reports_of(smoke_run) / "validation.csv")
     assert list(validation.columns[:5]) == ["method", "task", "val_fm", "ci_low", "ci_high"]
     assert "pi0_noisy" not in set(validation["method"])  # a control is not trained
     assert len(set(validation["method"])) == 9 and set(validation["task"]) == {*TASK_IDS, "all"}
@@ -107,7 +121,7 @@ def test_validation_loss_is_reported_for_every_trained_method(smoke_run):
 
 
 def test_smoke_reports_have_the_papers_shape(smoke_run):
-    reports = smoke_run / "reports"
+    reports = reports_of(smoke_run)
     for name in REPORT_FILES:
         assert (reports / name).is_file(), name
     for name in FIGURES:
@@ -128,6 +142,26 @@ def test_smoke_reports_have_the_papers_shape(smoke_run):
     }
     assert routing["PCP"].between(100 / 6, 100).all()
     assert (smoke_run / "results" / "smoke" / "methods" / "pamae_pi0" / "summary.csv").is_file()
+
+
+def test_smoke_run_leaves_the_published_reports_alone(smoke_run):
+    """reports/ holds the published (cpu) scale; a smoke run writes nothing there."""
+    assert not (smoke_run / "reports").exists()
+    assert (reports_of(smoke_run) / "table1.csv").is_file()
+
+
+def test_smoke_jobs_ran_from_a_shell_without_the_venv_on_path(smoke_run):
+    # every job of the smoke run found `pamae` though the PATH it was started with has none
+    assert shutil.which("pamae", path=fresh_shell_path()) is None
+
+
+def test_snakemake_report_holds_the_tables_and_figures(smoke_run):
+    archive = smoke_run / "report.zip"
+    result = snakemake(smoke_run, "all", "--report", str(archive))
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    names = {Path(name).name for name in zipfile.ZipFile(archive).namelist()}
+    expected = {"table1.csv", "table2.csv", "claims.csv", "validation.csv", *FIGURES}
+    assert expected <= names, sorted(expected - names)
 
 
 @pytest.mark.parametrize("name", ["results.ipynb", "routing.ipynb"])
@@ -174,10 +208,11 @@ def test_bad_config_stops_with_the_key_named(tmp_path):
 
 def test_new_seed_changes_the_numbers(smoke_run):
     before = numbers(smoke_run)
-    result = snakemake(smoke_run, "all", config=("seed=1",))
+    tables = str(reports_of(smoke_run).relative_to(smoke_run) / "table1.csv")  # not videos and figures
+    result = snakemake(smoke_run, tables, config=("seed=1",))
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     after = numbers(smoke_run)
     assert after["table1.csv"].shape == before["table1.csv"].shape
     changed = [name for name in before if not before[name].equals(after[name])]
     assert changed, "no report number changed with the seed"
-    assert planned_jobs(snakemake(smoke_run, "all", "--dry-run", config=("seed=1",)).stdout) == {}
+    assert planned_jobs(snakemake(smoke_run, tables, "--dry-run", config=("seed=1",)).stdout) == {}

@@ -41,10 +41,9 @@ def collection_env_kwargs(randomization: float = 1.0) -> dict:
     return {"robots": "Panda", "controller_configs": panda_osc_config(), "randomization": randomization}
 
 
-def records_to_tables(
-    records: list[EpisodeRecord], task_index: int, fps: int
-) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Frames and episodes tables in the store's column names."""
+def records_to_tables(records: list[EpisodeRecord], fps: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Frames and episodes tables in the store's column names (task_index is a placeholder:
+    `write_store` sets it to the row of the episode's instruction in meta/tasks.parquet)."""
     frame_parts, episode_rows, start = [], [], 0
     for episode_index, rec in enumerate(records):
         n = rec.length
@@ -55,7 +54,7 @@ def records_to_tables(
                     "episode_index": np.full(n, episode_index, dtype=np.int64),
                     "frame_index": np.arange(n, dtype=np.int64),
                     "timestamp": (np.arange(n) / fps).astype(np.float32),
-                    "task_index": np.full(n, task_index, dtype=np.int64),
+                    "task_index": np.zeros(n, dtype=np.int64),
                     "observation.state": list(np.asarray(rec.robot_states, dtype=np.float32)),
                     "action": list(np.asarray(rec.actions, dtype=np.float32)),
                     "sim_state": list(np.asarray(rec.sim_states, dtype=np.float64)),
@@ -72,7 +71,7 @@ def records_to_tables(
                 "seed": rec.seed,
                 "success": rec.success,
                 "instruction": rec.instruction,
-                "task_index": task_index,
+                "task_index": 0,
                 "model_file": rec.model_file,
                 "ep_meta": json.dumps(rec.ep_meta, sort_keys=True),
                 "dataset_from_index": start,
@@ -124,12 +123,11 @@ def collect(
             f"(seeds {seed}..{seed + attempts - 1}); needed {episodes}. Nothing was written."
         )
     fps = int(env.control_freq)
-    frames, episode_table = records_to_tables(records, TASK_IDS.index(task_id), fps)
+    frames, episode_table = records_to_tables(records, fps)
     info = {
         "fps": fps,
         "robot_type": "panda",
         "task": task_id,
-        "tasks": {str(TASK_IDS.index(task_id)): task_id},
         "env_args": {"env_name": spec.env_name, "env_kwargs": env_kwargs},
         "expert": {"attempts": attempts, "successes": len(records), "first_seed": seed},
         "versions": package_versions(),

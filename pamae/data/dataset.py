@@ -32,7 +32,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, read_store
+from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, image_bytes, read_store
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.phase import episode_phi, length_t95
 
@@ -65,7 +65,7 @@ def decode_images(root: Path, out: np.ndarray, positions: np.ndarray, batch_rows
     for batch in pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(
         batch_size=batch_rows, columns=list(IMAGE_KEYS)
     ):
-        columns = [batch.column(key).to_pylist() for key in IMAGE_KEYS]
+        columns = [image_bytes(batch.column(key)).to_pylist() for key in IMAGE_KEYS]
         for offset in range(batch.num_rows):
             frame = np.stack([_png(col[offset]) for col in columns])
             if frame.shape != tuple(out.shape[1:]):
@@ -81,7 +81,7 @@ def decode_images(root: Path, out: np.ndarray, positions: np.ndarray, batch_rows
 
 def first_image_shape(root: Path) -> tuple[int, ...]:
     batch = next(pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(batch_size=1, columns=list(IMAGE_KEYS)))
-    return (len(IMAGE_KEYS), *_png(batch.column(IMAGE_KEYS[0])[0].as_py()).shape)
+    return (len(IMAGE_KEYS), *_png(image_bytes(batch.column(IMAGE_KEYS[0]))[0].as_py()).shape)
 
 
 def read_labels(path: Path, frames: pd.DataFrame) -> np.ndarray:
@@ -171,7 +171,11 @@ class DemoData:
         self.gripper = torch.from_numpy(frames["observation.gripper"].to_numpy(np.float32).copy())
         self.episode = torch.from_numpy(frames["global_episode"].to_numpy(np.int64).copy())
         self.frame = torch.from_numpy(frames["frame_index"].to_numpy(np.int64).copy())
-        self.task = torch.from_numpy(frames["task_index"].to_numpy(np.int64).copy())
+        # which store each frame comes from (one store = one task; a frame's task_index is only
+        # the row of its instruction in that store's meta/tasks.parquet)
+        self.task = torch.repeat_interleave(
+            torch.arange(len(self.sources)), torch.tensor([s.stop - s.start for s in self.sources])
+        )
         self.phase = torch.from_numpy(np.concatenate(phases).astype(np.int64))
         self.lengths = torch.from_numpy(np.concatenate(episode_parts).astype(np.int64))
         self.episode_start = torch.cumsum(self.lengths, 0) - self.lengths

@@ -1,9 +1,20 @@
-"""LeRobot-v3-style demonstration store, written with pyarrow (no lerobot dependency).
+"""Demonstration store in the LeRobotDataset v3.0 layout, written with pyarrow (no lerobot
+dependency); lerobot's own `LeRobotDataset(repo_id, root=DIR)` loads it offline.
 
-    DIR/meta/info.json           codebase_version, fps, features, totals, env_args, expert, versions
-    DIR/meta/episodes.parquet    one row per episode: length, seed, success, instruction, model_file ...
-    DIR/meta/stats.json          per-feature mean/std/min/max/q01/q99 over all frames
-    DIR/data/chunk-000/file-000.parquet   one row per frame
+    DIR/meta/info.json           codebase_version, fps, features (dtype/shape/names), totals,
+                                 chunk/file sizes, data_path template, splits, robot_type;
+                                 ours: task (the store's task id), env_args, expert, versions
+    DIR/meta/tasks.parquet       index = task string (the instruction), column task_index = row
+    DIR/meta/episodes/chunk-000/file-000.parquet
+                                 one row per episode: lerobot's columns (episode_index, tasks,
+                                 length, data/..., meta/episodes/..., dataset_from/to_index) and
+                                 ours (seed, success, instruction, model_file, ep_meta ...)
+    DIR/meta/stats.json          per-feature mean/std/min/max/q01/q99/count
+    DIR/data/chunk-000/file-000.parquet   one row per frame; images as struct {bytes, path}
+
+A frame's task_index is the row of its instruction in tasks.parquet (so 0 in a one-instruction
+store), never a cross-task id: the store's task id is info["task"]. We always write one data
+file and one episodes file. `read_store` hands images back as PNG bytes.
 
 Writes are atomic: everything goes to a sibling temporary directory that is renamed into
 place only when complete, so a failed or killed job never leaves a half-written store.
@@ -11,6 +22,7 @@ place only when complete, so a failed or killed job never leaves a half-written 
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -24,13 +36,24 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from PIL import Image
 
 CODEBASE_VERSION = "v3.0"
-DATA_FILE = Path("data/chunk-000/file-000.parquet")
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # lerobot's template
+DATA_FILE = Path(DATA_PATH.format(chunk_index=0, file_index=0))
 INFO_FILE = Path("meta/info.json")
-EPISODES_FILE = Path("meta/episodes.parquet")
+TASKS_FILE = Path("meta/tasks.parquet")
+EPISODES_FILE = Path("meta/episodes/chunk-000/file-000.parquet")
+LEGACY_EPISODES_FILE = Path("meta/episodes.parquet")  # stores written before issue 15
 STATS_FILE = Path("meta/stats.json")
+# lerobot's defaults (limits for appending; we always write a single file of each kind)
+CHUNKS_SIZE = 1000
+DATA_FILES_SIZE_IN_MB = 100
+VIDEO_FILES_SIZE_IN_MB = 200
 IMAGE_KEYS = ("observation.images.agentview", "observation.images.wrist")
+IMAGE_NAMES = ["height", "width", "channel"]
+IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])  # HF datasets' Image()
+IMAGE_STATS_SAMPLES = 100  # frames decoded for the image statistics
 CAMERA_OF_KEY = {
     "observation.images.agentview": "agentview",
     "observation.images.wrist": "robot0_eye_in_hand",
@@ -62,6 +85,29 @@ REQUIRED_EPISODE_COLUMNS = (
     "dataset_from_index",
     "dataset_to_index",
 )
+# lerobot v3's own episode columns, filled in by write_store
+LEROBOT_EPISODE_COLUMNS = (
+    "tasks",
+    "data/chunk_index",
+    "data/file_index",
+    "meta/episodes/chunk_index",
+    "meta/episodes/file_index",
+)
+INFO_KEYS = (
+    "codebase_version",
+    "robot_type",
+    "total_episodes",
+    "total_frames",
+    "total_tasks",
+    "chunks_size",
+    "data_files_size_in_mb",
+    "video_files_size_in_mb",
+    "fps",
+    "splits",
+    "data_path",
+    "video_path",
+    "features",
+)
 
 
 class StoreError(ValueError):
@@ -89,23 +135,52 @@ class Store:
         return np.stack(self.frames[key].to_numpy())
 
 
+def _is_image(value) -> bool:
+    return isinstance(value, bytes | bytearray)
+
+
+def _decode(data: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def image_bytes(column: pa.Array | pa.ChunkedArray) -> pa.Array | pa.ChunkedArray:
+    """The PNG bytes of a stored image column (struct {bytes, path}) as a binary column."""
+    if isinstance(column, pa.ChunkedArray):
+        return pa.chunked_array([image_bytes(chunk) for chunk in column.chunks], type=pa.binary())
+    return column.field("bytes") if pa.types.is_struct(column.type) else column
+
+
 def feature_spec(frames: pd.DataFrame) -> dict:
-    """LeRobot-style `features` entry describing each frame column."""
+    """LeRobot v3 `features` entry (dtype, shape, names) describing each frame column."""
     features = {}
     for column in frames.columns:
         value = frames[column].iloc[0]
-        if isinstance(value, bytes | bytearray):
-            features[column] = {"dtype": "image", "format": "png"}
+        if _is_image(value):
+            shape = list(_decode(value).shape)
+            features[column] = {"dtype": "image", "shape": shape, "names": IMAGE_NAMES}
         elif isinstance(value, list | np.ndarray):
             array = np.asarray(value)
-            features[column] = {"dtype": str(array.dtype), "shape": list(array.shape)}
+            features[column] = {"dtype": str(array.dtype), "shape": list(array.shape), "names": None}
         else:
-            features[column] = {"dtype": str(np.asarray(value).dtype), "shape": [1]}
+            features[column] = {"dtype": str(np.asarray(value).dtype), "shape": [1], "names": None}
     return features
 
 
+def _summary(values: np.ndarray, axis) -> dict:
+    return {
+        "mean": values.mean(axis),
+        "std": values.std(axis),
+        "min": values.min(axis),
+        "max": values.max(axis),
+        "q01": np.quantile(values, 0.01, axis=axis),
+        "q99": np.quantile(values, 0.99, axis=axis),
+    }
+
+
 def frame_stats(frames: pd.DataFrame) -> dict:
-    """Per-dimension statistics that normalizers need (z-score and quantile)."""
+    """Per-dimension statistics that normalizers need (z-score and quantile); for images,
+    per-channel statistics in [0, 1] of shape (3, 1, 1) over an even sample of frames, as
+    lerobot keeps them."""
     stats = {}
     for key in STATS_KEYS:
         if key not in frames.columns:
@@ -114,34 +189,52 @@ def frame_stats(frames: pd.DataFrame) -> dict:
             np.stack(frames[key].to_numpy()) if key in VECTOR_KEYS else frames[key].to_numpy()
         )
         values = values.reshape(len(values), -1).astype(np.float64)
-        stats[key] = {
-            "mean": values.mean(0).tolist(),
-            "std": values.std(0).tolist(),
-            "min": values.min(0).tolist(),
-            "max": values.max(0).tolist(),
-            "q01": np.quantile(values, 0.01, axis=0).tolist(),
-            "q99": np.quantile(values, 0.99, axis=0).tolist(),
-            "count": [len(values)],
-        }
+        stats[key] = {k: v.tolist() for k, v in _summary(values, 0).items()}
+        stats[key]["count"] = [len(values)]
+    for key in IMAGE_KEYS:
+        if key not in frames.columns or len(frames) == 0:
+            continue
+        rows = np.unique(np.linspace(0, len(frames) - 1, min(len(frames), IMAGE_STATS_SAMPLES)).astype(int))
+        images = np.stack([_decode(frames[key].iloc[r]) for r in rows]).astype(np.float64) / 255.0
+        summary = _summary(images, (0, 1, 2))  # per channel
+        stats[key] = {k: v.reshape(3, 1, 1).tolist() for k, v in summary.items()}
+        stats[key]["count"] = [len(rows)]
     return stats
 
 
 def _to_table(frame: pd.DataFrame) -> pa.Table:
-    """pandas -> Arrow with list columns as float lists (not object blobs)."""
+    """pandas -> Arrow: vectors as fixed-size float lists, images as struct {bytes, path}."""
     arrays, names = [], []
     for column in frame.columns:
         values = frame[column].to_list()
         first = values[0] if values else None
-        if isinstance(first, np.ndarray | list) and not isinstance(first, bytes | bytearray):
-            dtype = np.asarray(first).dtype
-            value_type = pa.float64() if dtype == np.float64 else pa.float32()
-            arrays.append(pa.array([np.asarray(v).tolist() for v in values], type=pa.list_(value_type)))
-        elif isinstance(first, bytes | bytearray):
-            arrays.append(pa.array(values, type=pa.binary()))
+        if isinstance(first, np.ndarray | list):
+            dtype = np.float64 if np.asarray(first).dtype == np.float64 else np.float32
+            rows = [np.asarray(v, dtype=dtype).ravel() for v in values]
+            flat = pa.array(np.concatenate(rows))
+            if len({len(row) for row in rows}) == 1:  # lerobot's fixed-shape feature
+                arrays.append(pa.FixedSizeListArray.from_arrays(flat, len(rows[0])))
+            else:
+                offsets = pa.array(np.concatenate([[0], np.cumsum([len(row) for row in rows])]), pa.int32())
+                arrays.append(pa.ListArray.from_arrays(offsets, flat))
+        elif _is_image(first):
+            paths = pa.nulls(len(values), type=pa.string())
+            arrays.append(
+                pa.StructArray.from_arrays([pa.array(values, pa.binary()), paths], fields=list(IMAGE_TYPE))
+            )
         else:
             arrays.append(pa.array(frame[column].to_numpy()))
         names.append(column)
     return pa.Table.from_arrays(arrays, names=names)
+
+
+def task_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """meta/tasks.parquet: one row per distinct instruction, in order of first appearance."""
+    ordered = episodes.sort_values("episode_index", kind="stable")["instruction"].astype(str)
+    tasks = list(dict.fromkeys(ordered))
+    return pd.DataFrame(
+        {"task_index": np.arange(len(tasks), dtype=np.int64)}, index=pd.Index(tasks, name="task")
+    )
 
 
 @contextmanager
@@ -182,25 +275,64 @@ def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
 def write_store(
     out_dir: Path, info: dict, episodes: pd.DataFrame, frames: pd.DataFrame, overwrite: bool = False
 ) -> None:
-    """Write a complete store atomically; `info` gets totals, features and codebase_version added."""
+    """Write a complete store atomically. `info` (which must give fps) gets lerobot's v3 keys
+    added; the tasks table and every task_index are derived from the episodes' instructions,
+    and the episodes get lerobot's `tasks`, chunk and file index columns."""
     missing = [c for c in REQUIRED_FRAME_COLUMNS if c not in frames.columns]
     if missing:
         raise StoreError(f"frames lack required columns {missing}")
+    missing = [c for c in REQUIRED_EPISODE_COLUMNS if c not in episodes.columns]
+    if missing:
+        raise StoreError(f"episodes lack required columns {missing}")
+    if "fps" not in info:
+        raise StoreError(f"info for {out_dir} lacks fps (meta/info.json needs it)")
+    tasks = task_table(episodes)
+    episodes = episodes.copy()
+    episodes["task_index"] = tasks.loc[episodes["instruction"].astype(str), "task_index"].to_numpy()
+    episodes["tasks"] = [[str(text)] for text in episodes["instruction"]]
+    for column in LEROBOT_EPISODE_COLUMNS[1:]:
+        episodes[column] = np.zeros(len(episodes), dtype=np.int64)
+    frames = frames.copy()
+    task_of_episode = episodes.set_index("episode_index")["task_index"]
+    if not frames["episode_index"].isin(task_of_episode.index).all():
+        raise StoreError(f"frames of {out_dir} name episodes that the episodes table lacks")
+    frames["task_index"] = frames["episode_index"].map(task_of_episode).to_numpy(np.int64)
     info = dict(info)
+    info.setdefault("robot_type", None)
     info.update(
         codebase_version=CODEBASE_VERSION,
         total_episodes=int(len(episodes)),
         total_frames=int(len(frames)),
-        data_path=str(DATA_FILE),
+        total_tasks=int(len(tasks)),
+        chunks_size=CHUNKS_SIZE,
+        data_files_size_in_mb=DATA_FILES_SIZE_IN_MB,
+        video_files_size_in_mb=VIDEO_FILES_SIZE_IN_MB,
+        splits={"train": f"0:{len(episodes)}"},
+        data_path=DATA_PATH,
+        video_path=None,
         features=feature_spec(frames),
     )
     with atomic_directory(out_dir, overwrite=overwrite) as tmp:
-        (tmp / DATA_FILE).parent.mkdir(parents=True)
-        (tmp / INFO_FILE).parent.mkdir(parents=True)
+        for part in (DATA_FILE, EPISODES_FILE, INFO_FILE):
+            (tmp / part).parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(_to_table(frames), tmp / DATA_FILE)
         pq.write_table(pa.Table.from_pandas(episodes, preserve_index=False), tmp / EPISODES_FILE)
+        pq.write_table(pa.Table.from_pandas(tasks, preserve_index=True), tmp / TASKS_FILE)
         (tmp / STATS_FILE).write_text(json.dumps(frame_stats(frames), indent=1))
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
+
+
+def _read_info(root: Path) -> dict:
+    try:
+        info = json.loads((root / INFO_FILE).read_text())
+    except json.JSONDecodeError as err:
+        raise StoreError(f"{root / INFO_FILE} is not valid JSON: {err}") from None
+    version = info.get("codebase_version")
+    if version != CODEBASE_VERSION:
+        raise StoreError(
+            f"{root / INFO_FILE} has codebase_version {version!r}; this reader needs {CODEBASE_VERSION!r}"
+        )
+    return info
 
 
 def read_store(root: Path, columns: list[str] | None = None) -> Store:
@@ -208,18 +340,23 @@ def read_store(root: Path, columns: list[str] | None = None) -> Store:
     root = Path(root)
     if not root.is_dir():
         raise StoreError(f"store directory {root} does not exist")
-    for part in (INFO_FILE, EPISODES_FILE, DATA_FILE):
+    for part in (INFO_FILE, TASKS_FILE, EPISODES_FILE, DATA_FILE):
         if not (root / part).is_file():
-            raise StoreError(f"store {root} is incomplete: {part} is missing")
-    try:
-        info = json.loads((root / INFO_FILE).read_text())
-    except json.JSONDecodeError as err:
-        raise StoreError(f"{root / INFO_FILE} is not valid JSON: {err}") from None
+            hint = ""
+            if (root / LEGACY_EPISODES_FILE).is_file():
+                hint = f" ({LEGACY_EPISODES_FILE} marks a store of the older layout: collect it again)"
+            raise StoreError(f"store {root} is incomplete: {part} is missing{hint}")
+    info = _read_info(root)
     try:
         episodes = pq.read_table(root / EPISODES_FILE).to_pandas()
-        frames = pq.read_table(root / DATA_FILE, columns=columns).to_pandas()
+        tasks = pq.read_table(root / TASKS_FILE).to_pandas()
+        table = pq.read_table(root / DATA_FILE, columns=columns)
     except (pa.ArrowInvalid, OSError) as err:
         raise StoreError(f"store {root} has an unreadable Parquet file: {err}") from None
+    for key in IMAGE_KEYS:
+        if key in table.column_names:
+            table = table.set_column(table.column_names.index(key), key, image_bytes(table.column(key)))
+    frames = table.to_pandas()
     missing = [c for c in REQUIRED_EPISODE_COLUMNS if c not in episodes.columns]
     if missing:
         raise StoreError(f"{root / EPISODES_FILE} lacks columns {missing}")
@@ -231,5 +368,11 @@ def read_store(root: Path, columns: list[str] | None = None) -> Store:
         raise StoreError(
             f"store {root} is inconsistent: info.json says {info.get('total_episodes')} episodes / "
             f"{info.get('total_frames')} frames, files hold {len(episodes)} / {len(frames)}"
+        )
+    if "task_index" not in tasks.columns or not np.array_equal(tasks["task_index"], np.arange(len(tasks))):
+        raise StoreError(f"{root / TASKS_FILE} must hold a task_index column equal to its row numbers")
+    if not episodes["task_index"].between(0, len(tasks) - 1).all():
+        raise StoreError(
+            f"{root / EPISODES_FILE} has a task_index outside the {len(tasks)} rows of {TASKS_FILE}"
         )
     return Store(root=root, info=info, episodes=episodes, frames=frames)

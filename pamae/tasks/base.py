@@ -18,6 +18,14 @@ Seeds: `reset_episode(seed)` reseeds the env's generator *in place* (placement s
 reference to it) and resets, so an episode is a pure function of its seed. Replays go through
 `reset_from_xml_string`, which sets `deterministic_reset`; then nothing is re-drawn and the
 recorded `ep_meta` (set with `set_ep_meta` beforehand) is kept.
+
+robosuite conventions (docs/tasks.md): the constructor takes robosuite's arguments (a caller's
+value wins over our defaults); `reward()` is what `step` returns: 1 on success, or with
+`reward_shaping` a staged progress in [0, 1) from the task's `reward_stages()`, times
+`reward_scale`; with `use_object_obs` the objects' poses and the task's `task_observations()`
+are robosuite "object" observables, so `robosuite.wrappers.GymWrapper` (or
+`pamae.tasks.gym_wrapper.GymWrapper`, whose `reset(seed=s)` is `reset_episode(s)`) wraps a task.
+Neither reward nor observables touch the physics.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -38,11 +47,13 @@ from pamae.tasks.lean_control import LeanControl
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.observables import Observable, sensor
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
+REACH_GAIN = 10.0  # 1/m, robosuite's `Lift` reaching reward
 
 
 class PamaeTask(ManipulationEnv):
@@ -58,10 +69,17 @@ class PamaeTask(ManipulationEnv):
         self,
         robots: str = "Panda",
         controller_configs: dict | None = None,
-        camera_names: tuple[str, ...] | list[str] = CAMERAS,
+        camera_names: str | tuple[str, ...] | list[str] = CAMERAS,
         camera_size: int = 84,
+        camera_heights: int | list[int] | None = None,
+        camera_widths: int | list[int] | None = None,
         use_camera_obs: bool = False,
+        use_object_obs: bool = True,
+        reward_scale: float | None = 1.0,
+        reward_shaping: bool = False,
+        has_renderer: bool = False,
         has_offscreen_renderer: bool | None = None,
+        renderer: str | None = None,
         horizon: int | None = None,
         ignore_done: bool = True,
         hard_reset: bool = False,
@@ -70,6 +88,21 @@ class PamaeTask(ManipulationEnv):
         observations: bool = True,
         **kwargs: Any,
     ) -> None:
+        """robosuite's constructor arguments, with this project's defaults.
+
+        Every argument of robosuite's `ManipulationEnv` is accepted (the rest go through
+        `kwargs`); a value the caller passes always wins. Our own defaults differ from
+        robosuite's: both cameras, square images of `camera_size` px (`camera_heights` /
+        `camera_widths` win over it), no camera observations, an offscreen renderer only when
+        camera observations need it, no on-screen viewer, `ignore_done=True`,
+        `hard_reset=False`, seed 0. `has_renderer=True` opens MuJoCo's own viewer
+        (robosuite's "mjviewer" renderer unless `renderer` says otherwise; it needs a display).
+
+        Our own arguments: `camera_size`, `randomization` (see the module doc) and
+        `observations=False`, which skips robosuite's observables for callers that read the
+        sim themselves (a GymWrapper needs them). `reward_scale` and `reward_shaping` are
+        robosuite's reward arguments (`reward`).
+        """
         if not 0.0 < float(randomization) <= 1.0:
             raise ValueError(f"{type(self).__name__}: randomization must be in (0, 1], got {randomization}")
         if use_camera_obs and not observations:
@@ -78,25 +111,32 @@ class PamaeTask(ManipulationEnv):
         # sampling (every physics substep) is skipped; for callers that read the state directly
         self.observations = bool(observations)
         self.randomization = float(randomization)
-        self.camera_size = int(camera_size)
+        self.use_object_obs = bool(use_object_obs)
+        self.reward_scale = reward_scale
+        self.reward_shaping = bool(reward_shaping)
+        self._known_success: bool | None = None
         self._lean: LeanControl | None = None
         self._renderer_owner: PamaeTask | None = None
         self._episode_rng_seed = seed
+        if isinstance(camera_names, str):
+            camera_names = [camera_names]
         if has_offscreen_renderer is None:
             has_offscreen_renderer = use_camera_obs
+        if renderer is None:  # "mujoco" opens no window; "mjviewer" is MuJoCo's own viewer
+            renderer = "mjviewer" if has_renderer else "mujoco"
         super().__init__(
             robots=robots,
             controller_configs=controller_configs or panda_osc_config(),
             camera_names=list(camera_names),
-            camera_heights=self.camera_size,
-            camera_widths=self.camera_size,
+            camera_heights=camera_size if camera_heights is None else camera_heights,
+            camera_widths=camera_size if camera_widths is None else camera_widths,
             use_camera_obs=use_camera_obs,
-            has_renderer=False,
+            has_renderer=has_renderer,
             has_offscreen_renderer=has_offscreen_renderer,
             horizon=horizon or self.default_horizon,
             ignore_done=ignore_done,
             hard_reset=hard_reset,
-            renderer="mujoco",
+            renderer=renderer,
             seed=seed,
             **kwargs,
         )
@@ -110,6 +150,12 @@ class PamaeTask(ManipulationEnv):
                 f"{type(self).__name__}: physics step {self.model_timestep} s does not divide the "
                 f"control step {self.control_timestep} s (pamae.sim.SIMULATION_TIMESTEP)"
             )
+
+    @property
+    def camera_size(self) -> int | None:
+        """The side of every camera's square image, or None when the cameras' sizes differ."""
+        sizes = set(self.camera_heights) | set(self.camera_widths)
+        return int(sizes.pop()) if len(sizes) == 1 else None
 
     # ----- hooks for subclasses -------------------------------------------------------------
     def _build_objects(self) -> list:
@@ -197,11 +243,35 @@ class PamaeTask(ManipulationEnv):
         return super()._get_observations(force_update)
 
     def _post_action(self, action) -> tuple[float, bool, dict]:
-        """Reward, done and info of a step; the success predicate runs once, and info["success"]
-        carries it, so a rollout loop need not evaluate it again."""
+        """Reward (`reward`), done and info of a step; the success predicate runs once, and
+        info["success"] carries it, so a rollout loop need not evaluate it again."""
         success = bool(self._check_success())
+        self._known_success = success  # reward() reads it instead of running the predicate again
+        try:
+            reward = self.reward(action)
+        finally:
+            self._known_success = None
         self.done = (self.timestep >= self.horizon) and not self.ignore_done
-        return float(success), self.done, {"success": success}
+        return reward, self.done, {"success": success}
+
+    def _setup_observables(self) -> OrderedDict:
+        """robosuite's robot (and camera) observables, and with `use_object_obs` the scene's
+        ("object" modality, so a GymWrapper's default keys include it): each object's world
+        position and xyzw quaternion (robosuite's order), then the task's `task_observations`."""
+        observables = super()._setup_observables()
+        if not self.use_object_obs:
+            return observables
+        sensors = {}
+        for obj in self.objects:
+            sensors[f"{obj.name}_pos"] = lambda body=obj.root_body: self.body_pos(body)
+            sensors[f"{obj.name}_quat"] = lambda body=obj.root_body: self.body_quat(body)[[1, 2, 3, 0]]
+        for name, value in self.task_observations().items():
+            sensors[name] = value
+        for name, value in sensors.items():
+            read = sensor(modality="object")(lambda obs_cache, value=value: np.atleast_1d(value()))
+            read.__name__ = name
+            observables[name] = Observable(name=name, sensor=read, sampling_rate=self.control_freq)
+        return observables
 
     def edit_model_xml(self, xml_str: str) -> str:
         """Cheap software rendering: no MSAA, small shadow maps, no reflections, tight buffer."""
@@ -218,7 +288,8 @@ class PamaeTask(ManipulationEnv):
         global_ = visual.find("global")
         if global_ is None:
             global_ = ET.SubElement(visual, "global")
-        size = str(max(self.camera_size, 64))
+        # robosuite sets the image sizes before it loads the model; the buffer holds the largest
+        size = str(max(*self.camera_heights, *self.camera_widths, 64))
         global_.set("offwidth", size)
         global_.set("offheight", size)
         for material in root.iter("material"):
@@ -294,13 +365,17 @@ class PamaeTask(ManipulationEnv):
     def body_mat(self, name: str) -> np.ndarray:
         return np.array(self.sim.data.body_xmat[self.sim.model.body_name2id(name)]).reshape(3, 3)
 
+    def camera_views(self) -> list[tuple[str, int, int]]:
+        """(camera name, image height, image width) of each camera, in robosuite's order."""
+        return list(zip(self.camera_names, self.camera_heights, self.camera_widths, strict=True))
+
     def render_cameras(self) -> dict[str, np.ndarray]:
-        """Upright RGB images (H, W, 3) uint8 from both cameras at `camera_size`."""
+        """Upright RGB images (H, W, 3) uint8 from every camera at its `camera_heights` x `camera_widths`."""
         if self._renderer_owner is not None:
             return self._render_through(self._renderer_owner)
         images = {}
-        for cam in self.camera_names:
-            image = self.sim.render(camera_name=cam, width=self.camera_size, height=self.camera_size)
+        for cam, height, width in self.camera_views():
+            image = self.sim.render(camera_name=cam, width=width, height=height)
             images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
         return images
 
@@ -313,10 +388,10 @@ class PamaeTask(ManipulationEnv):
         fixtures (`body_pos`, `body_quat`), which the scene reads from this env's model and
         data at each render. Images are bitwise those of an own context (tests/test_eval.py).
         """
-        if type(owner) is not type(self) or owner.camera_size != self.camera_size:
+        if type(owner) is not type(self) or owner.camera_views() != self.camera_views():
             raise ValueError(
-                f"{type(self).__name__} ({self.camera_size} px) cannot borrow the renderer of "
-                f"{type(owner).__name__} ({owner.camera_size} px): task and camera size must match"
+                f"{type(self).__name__} ({self.camera_views()}) cannot borrow the renderer of "
+                f"{type(owner).__name__} ({owner.camera_views()}): task and camera size must match"
             )
         if owner.sim._render_context_offscreen is None:
             name = type(owner).__name__
@@ -332,6 +407,47 @@ class PamaeTask(ManipulationEnv):
         finally:
             context.model, context.data = lent
 
+    # ----- reward (robosuite's convention: sparse success, optional shaping, reward_scale) -------
     def reward(self, action=None) -> float:
-        """Sparse: 1 when the task is solved (what `step` returns; its info has "success")."""
-        return float(self._check_success())
+        """1 on success, else 0, or with `reward_shaping` the staged progress `shaped_reward()`
+        in [0, 1); times `reward_scale` (None: unscaled), as robosuite's tasks do. This is
+        what `step` returns; its info has "success". `action` is not used."""
+        success = self._known_success
+        if success is None:
+            success = bool(self._check_success())
+        if success:
+            value = 1.0
+        elif self.reward_shaping:
+            value = self.shaped_reward()
+        else:
+            value = 0.0
+        return value if self.reward_scale is None else value * float(self.reward_scale)
+
+    def shaped_reward(self) -> float:
+        """`staged_progress` of the task's `reward_stages()` (success itself is not checked)."""
+        return staged_progress(self.reward_stages())
+
+    def reward_stages(self) -> list[float | None]:
+        """Progress in [0, 1] of each sub-goal, in the expert's order (None: not reached yet)."""
+        return []
+
+    def task_observations(self) -> dict[str, Callable[[], Any]]:
+        """Task facts beyond the objects' poses for the "object" observables (name -> reader)."""
+        return {}
+
+
+def reaching(distance: float) -> float:
+    """robosuite's reaching term (`Lift.reward`): 1 at distance 0, 0.46 at 6 cm, 0.04 at 20 cm."""
+    return float(1.0 - np.tanh(REACH_GAIN * distance))
+
+
+def staged_progress(stages: list[float | None]) -> float:
+    """Progress through an ordered chain of n sub-goals followed by success, in [0, 1).
+
+    `stages[i]` is None while sub-goal i's precondition does not hold, else its progress
+    p_i in [0, 1]; the value is max over the active stages of (i + p_i) / (n + 1), so a later
+    sub-goal always outweighs an earlier one (robosuite's `Stack` takes the max over its staged
+    terms the same way) and success, stage n, is worth 1.
+    """
+    values = [(index + min(max(float(p), 0.0), 1.0)) for index, p in enumerate(stages) if p is not None]
+    return max(values, default=0.0) / (len(stages) + 1)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from pamae.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, reaching
 from pamae.tasks.expert import (
     GRIPPER_CLOSE,
     GRIPPER_OPEN,
@@ -163,17 +163,37 @@ class CupUpright(PamaeTask):
         """Any gripper geom touching the cup counts as held."""
         return bool(self.check_contact(self.robots[0].gripper["right"], self.cup))
 
-    def _check_success(self) -> bool:
-        tilt = np.arccos(np.clip(self.cup_axis()[2], -1.0, 1.0))
+    def cup_upright(self) -> bool:
+        """The cup's axis within UPRIGHT_MAX_TILT of vertical (opening up)."""
+        return bool(np.arccos(np.clip(self.cup_axis()[2], -1.0, 1.0)) <= UPRIGHT_MAX_TILT)
+
+    def cup_on_target(self) -> bool:
+        """The bottom's centre within TARGET_MAX_DIST (xy) of the pad and standing on the table."""
         bottom = self.cup_bottom_pos()
         on_target = np.linalg.norm(bottom[:2] - self.target_pos()[:2]) <= TARGET_MAX_DIST
-        on_table = bottom[2] - self.table_top <= REST_MAX_HEIGHT
+        return bool(on_target and bottom[2] - self.table_top <= REST_MAX_HEIGHT)
+
+    def cup_at_rest(self) -> bool:
         velocity = self.sim.data.get_joint_qvel(self.cup.joints[0])
-        at_rest = (
+        return bool(
             np.linalg.norm(velocity[:3]) <= REST_MAX_LIN_VEL
             and np.linalg.norm(velocity[3:]) <= REST_MAX_ANG_VEL
         )
-        return bool(tilt <= UPRIGHT_MAX_TILT and on_target and on_table and at_rest and not self.cup_held())
+
+    def _check_success(self) -> bool:
+        return self.cup_upright() and self.cup_on_target() and self.cup_at_rest() and not self.cup_held()
+
+    def reward_stages(self) -> list[float | None]:
+        """Reach the cup, turn it upright while holding it, bring its base onto the pad, leave
+        it there (released and at rest: success)."""
+        held, upright = self.cup_held(), self.cup_upright()
+        on_pad_spot = np.array([*self.target_pos()[:2], self.table_top])
+        return [
+            reaching(np.linalg.norm(self.eef_pos_world() - self.body_pos(self.cup.root_body))),
+            self.cup_axis()[2] if held else None,
+            reaching(np.linalg.norm(self.cup_bottom_pos() - on_pad_spot)) if upright else None,
+            0.5 * (not held) + 0.5 * self.cup_at_rest() if upright and self.cup_on_target() else None,
+        ]
 
 
 # ----- expert ------------------------------------------------------------------------------------

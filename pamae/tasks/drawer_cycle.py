@@ -18,7 +18,7 @@ from typing import ClassVar
 import numpy as np
 
 from pamae.sim import robosuite  # first: pamae.sim sets robosuite's options before its import
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, reaching
 from pamae.tasks.expert import (
     GRIPPER_CLOSE,
     GRIPPER_OPEN,
@@ -49,6 +49,7 @@ DRAWER_CLOSED_TOL = 0.01  # drawer counts as closed when its slide joint is with
 DRAWER_INNER_X = (-0.003, 0.180)  # cube centre must lie in the drawer box along the slide axis
 DRAWER_INNER_HALF_Y = 0.095  # ... across it
 DRAWER_INNER_Z = (0.020, 0.080)  # ... and between the drawer floor and 6 cm above it
+DRAWER_OPEN_FOR_CUBE = 0.10  # shaped reward: the drawer counts as open for the cube from 10 cm
 
 
 def _nearest_equivalent_yaw(yaw: float, reference: float, period: float) -> float:
@@ -156,6 +157,23 @@ class DrawerCycle(PamaeTask):
 
     def stage_hint(self) -> dict:
         return {"drawer_opening": self.drawer_opening(), "cube_in_drawer": self.cube_in_drawer()}
+
+    def reward_stages(self) -> list[float | None]:
+        """Reach the handle, pull the drawer open, reach the cube, carry it to the drop spot,
+        push the drawer closed with the cube inside (then release it: success)."""
+        opening, eef, cube = self.drawer_opening(), self.eef_pos_world(), self.cube_pos()
+        drawer_open = opening >= DRAWER_OPEN_FOR_CUBE
+        carrying = drawer_open and self.is_grasping(self.cube)
+        return [
+            reaching(np.linalg.norm(eef - self.handle_pos())),
+            opening / OPEN_TARGET if opening > DRAWER_CLOSED_TOL else None,
+            reaching(np.linalg.norm(eef - cube)) if drawer_open else None,
+            reaching(np.linalg.norm(cube - self.drop_pos())) if carrying else None,
+            1.0 - opening / OPEN_TARGET if self.cube_in_drawer() else None,
+        ]
+
+    def task_observations(self) -> dict:
+        return {"drawer_opening": self.drawer_opening}
 
 
 # ----- scripted expert ------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from robosuite.models.objects import BoxObject, MujocoXMLObject
 
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, reaching
 from pamae.tasks.expert import (
     GRIPPER_CLOSE,
     GRIPPER_OPEN,
@@ -47,6 +47,7 @@ PAD_Y_RANGE = (-0.25, -0.18)
 PAD_TOLERANCE = 0.035  # cube centre within 3.5 cm (xy) of the pad centre (pad is 9 x 9 cm)
 CUBE_REST_MAX_Z = TABLE_TOP_Z + CUBE_HALF + 0.01  # cube resting on the table, not hovering
 LID_CLOSED_MAX_ANGLE = 0.1  # rad (~6 deg); the lid is open beyond this
+LID_OPEN_FOR_CUBE = 1.5  # rad (~86 deg); shaped reward: the lid counts as open for the cube
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
@@ -155,13 +156,36 @@ class LidOpen(PamaeTask):
     def holding_anything(self) -> bool:
         return self.is_grasping(self.cube) or self.is_grasping(self.handle_geoms)
 
-    def _check_success(self) -> bool:
+    def cube_on_pad(self) -> bool:
+        """Cube centre within PAD_TOLERANCE (xy) of the pad centre and resting on the table."""
         cube = self.cube_pos()
-        on_pad = np.linalg.norm(cube[:2] - self.pad_pos()[:2]) < PAD_TOLERANCE and cube[2] < CUBE_REST_MAX_Z
+        near = np.linalg.norm(cube[:2] - self.pad_pos()[:2]) < PAD_TOLERANCE
+        return bool(near and cube[2] < CUBE_REST_MAX_Z)
+
+    def _check_success(self) -> bool:
+        on_pad = self.cube_on_pad()
         return bool(on_pad and self.lid_angle() < LID_CLOSED_MAX_ANGLE and not self.holding_anything())
 
     def stage_hint(self) -> dict:
         return {"lid_angle": self.lid_angle()}
+
+    def reward_stages(self) -> list[float | None]:
+        """Reach the knob, swing the lid open, reach the cube, carry it to its resting spot on
+        the pad, close the lid with the cube on the pad (then let go: success)."""
+        angle, eef, cube = self.lid_angle(), self.eef_pos_world(), self.cube_pos()
+        lid_open = angle >= LID_OPEN_FOR_CUBE
+        carrying = lid_open and self.is_grasping(self.cube)
+        on_pad_spot = np.array([*self.pad_pos()[:2], TABLE_TOP_Z + CUBE_HALF])
+        return [
+            reaching(np.linalg.norm(eef - self.handle_pos())),
+            angle / LID_OPEN_TARGET if angle > LID_CLOSED_MAX_ANGLE else None,
+            reaching(np.linalg.norm(eef - cube)) if lid_open else None,
+            reaching(np.linalg.norm(cube - on_pad_spot)) if carrying else None,
+            1.0 - angle / LID_OPEN_TARGET if self.cube_on_pad() else None,
+        ]
+
+    def task_observations(self) -> dict:
+        return {"lid_angle": self.lid_angle}
 
 
 # ----- expert ------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from pamae.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, reaching
 from pamae.tasks.expert import (
     GRIPPER_CLOSE,
     GRIPPER_OPEN,
@@ -188,16 +188,35 @@ class ShelfInsert(PamaeTask):
             and self.eef_pos_world()[2] >= block_top + RELEASE_CLEARANCE
         )
 
-    def _check_success(self) -> bool:
-        state = self.insertion_state()
-        inside = bool(np.all(np.abs(state["center_local"][:2]) <= SLOT_HALF))
-        return (
-            inside
+    @staticmethod
+    def _inserted(state: dict) -> bool:
+        """Block inside the slot opening, deep enough, upright and turned to the slot."""
+        return bool(
+            np.all(np.abs(state["center_local"][:2]) <= SLOT_HALF)
             and state["depth"] >= MIN_INSERT_DEPTH
             and state["tilt"] <= MAX_TILT
             and state["yaw_error"] <= MAX_YAW_ERROR
-            and self.gripper_clear_of_block()
         )
+
+    def _check_success(self) -> bool:
+        return self._inserted(self.insertion_state()) and self.gripper_clear_of_block()
+
+    def reward_stages(self) -> list[float | None]:
+        """Reach the block, carry it to the slot's mouth, lower it into the slot, let go and
+        back off (success)."""
+        state = self.insertion_state()
+        floor, slot_mat = self.slot_frame()
+        mouth = floor + slot_mat[:, 2] * WALL_HEIGHT
+        in_slot = bool(np.all(np.abs(state["center_local"][:2]) <= SLOT_HALF)) and state["depth"] > 0.0
+        block_top = self.body_pos(self.block.root_body)[2] + BLOCK_HALF[2]
+        backed_off = (self.eef_pos_world()[2] - block_top) / RELEASE_CLEARANCE
+        untouched = not self.check_contact(self.robots[0].gripper["right"], self.block)
+        return [
+            reaching(np.linalg.norm(self.eef_pos_world() - self.body_pos(self.block.root_body))),
+            reaching(np.linalg.norm(self.block_bottom() - mouth)) if self.is_grasping(self.block) else None,
+            state["depth"] / MIN_INSERT_DEPTH if in_slot else None,
+            0.5 * untouched + 0.5 * min(max(backed_off, 0.0), 1.0) if self._inserted(state) else None,
+        ]
 
     def stage_hint(self) -> dict:
         state = self.insertion_state()

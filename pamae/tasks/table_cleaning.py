@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 from robosuite.models.objects import BallObject, BoxObject, CompositeObject, CylinderObject, MujocoObject
 
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, reaching
 from pamae.tasks.expert import (
     DOWN,
     GRIPPER_CLOSE,
@@ -219,6 +219,31 @@ class TableCleaning(PamaeTask):
 
     def stage_hint(self) -> dict:
         return {"target": self.target_spec.label, "bin": BINS[self._ep_meta["target_bin"]][0]}
+
+    def reward_stages(self) -> list[float | None]:
+        """Reach the target, lift it to the bins' rim, carry it over the named bin, leave it
+        there (released and at rest: success)."""
+        item, target_bin = self.target_item, self._ep_meta["target_bin"]
+        pos = self.body_pos(item.root_body)
+        bottom = pos[2] - self.target_spec.half_height
+        over_bin = self.bin_center(target_bin)[:2] - pos[:2]
+        held = self.is_grasping(item)
+        carried = held and (bottom > BIN_RIM_Z or bool(np.all(np.abs(over_bin) < BIN_HALF_INNER)))
+        placed = self.in_bin(item, target_bin)
+        released = not self.check_contact(self.robots[0].gripper["right"], item)
+        return [
+            reaching(np.linalg.norm(self.eef_pos_world() - pos)),
+            (bottom - TABLE_TOP) / (BIN_RIM_Z - TABLE_TOP) if held else None,
+            reaching(np.linalg.norm(over_bin)) if carried else None,
+            0.5 * released + 0.5 * (self.item_speed(item) < SUCCESS_MAX_SPEED) if placed else None,
+        ]
+
+    def task_observations(self) -> dict:
+        """Which object and which bin the instruction names, one-hot (the poses do not say)."""
+        return {
+            "target_object": lambda: np.eye(len(OBJECTS))[self._ep_meta["target"]],
+            "target_bin": lambda: np.eye(len(BINS))[self._ep_meta["target_bin"]],
+        }
 
 
 # ----- scripted expert ----------------------------------------------------------------------

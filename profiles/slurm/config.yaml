@@ -1,14 +1,15 @@
-# Cluster runs: snakemake --profile profiles/slurm --config scale=paper reports/table1.csv
-# Needs `pip install snakemake-executor-plugin-slurm`; set the account/partition for your site.
+# Cluster runs through Snakemake's Slurm executor (snakemake-executor-plugin-slurm; install it
+# with `scripts/slurm_smoke.sh`'s pip line, or `pip install snakemake-executor-plugin-slurm`
+# where numpy >= 2 is allowed):
+#   snakemake --profile profiles/slurm --config scale=paper all
+# Each rule's memory, run time and cores come from config.yaml (`scales.<S>.resources`), so the
+# same profile schedules every scale. Site settings: add `slurm_account: NAME` and
+# `slurm_partition: NAME` under default-resources where your cluster needs them;
+# `scripts/slurm_smoke.sh` runs the smoke DAG through this profile on a one-node Slurm.
 executor: slurm
 jobs: 50
 latency-wait: 60
 printshellcmds: true
 show-failed-logs: true
 rerun-incomplete: true
-default-resources:
-  slurm_account: "CHANGE_ME"
-  slurm_partition: "CHANGE_ME"
-  runtime: 120
-  mem_mb: 16000
-  cpus_per_task: 4
+rerun-triggers: [mtime, params, input, software-env, code]

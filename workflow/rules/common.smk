@@ -5,6 +5,13 @@ import sys
 import yaml
 
 sys.path.insert(0, workflow.basedir)
+# Jobs run `pamae` and `python` from the environment snakemake itself runs in when pamae is
+# installed there, so that `.venv/bin/snakemake ...` works from a shell that never activated the
+# venv (with --software-deployment-method conda the job's own env provides them instead).
+# The default prefix, bash strict mode, is kept.
+_ENV_BIN = Path(sys.executable).parent
+if (_ENV_BIN / "pamae").is_file():
+    shell.prefix(f'set -euo pipefail; export PATH="{_ENV_BIN}:$PATH"; ')
 
 from pamae import controls  # noqa: E402
 from pamae.config import ConfigError, validate_config  # noqa: E402
@@ -18,6 +25,21 @@ SCALE = config["scale"]
 SCALE_CFG = config["scales"][SCALE]
 TASKS = config["tasks"]
 RESULTS = f"results/{SCALE}"
+# tables, figures and videos: reports/ for the published scale (committed), else beside the results
+REPORTS = "reports" if SCALE == config["published_scale"] else f"{RESULTS}/reports"
+
+
+def reported(path, caption, category):
+    """An output that `snakemake --report report.html` shows, with its caption from workflow/report/."""
+    return report(path, caption=str(REPO / "workflow" / "report" / f"{caption}.rst"), category=category)
+
+
+def resources_of(rule_name):
+    """What a job of `rule_name` asks a scheduler for at this scale: scales.<S>.resources."""
+    table = SCALE_CFG.get("resources", {})
+    return {**table.get("default", {}), **table.get(rule_name, {})}
+
+
 # task randomization factor of demos and trials; absent means the full task (the schema default)
 RANDOMIZATION = SCALE_CFG["data"].get("randomization", 1.0)
 REPO = Path(workflow.basedir)
@@ -50,7 +72,14 @@ TRAIN_CODE = code(
     "data/store.py",
     *(p for p in MODEL_CODE if p != "models/policy.py"),
 )
-EVAL_CODE = code("eval.py", "controls.py", "data/labels.py", *dict.fromkeys([*MODEL_CODE, *TASK_CODE]))
+EVAL_CODE = code(
+    "eval.py",
+    "controls.py",
+    "data/labels.py",
+    "data/store.py",
+    "data/tokenizer.py",
+    *dict.fromkeys([*MODEL_CODE, *TASK_CODE]),
+)
 # every method is evaluated and reported; the positive controls (kind control) are never trained
 METHODS = list(config["methods"])
 TRAINED_METHODS = controls.trained_methods(config)

@@ -19,6 +19,8 @@ rule collect:
         f"{RESULTS}/benchmarks/collect/{{split}}/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/collect/{{split}}/{{task}}.log",
+    resources:
+        **resources_of("collect"),
     shell:
         "pamae collect --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
         " --max-attempts {params.max_attempts} --randomization {params.randomization}"
@@ -41,6 +43,8 @@ rule render:
         f"{RESULTS}/benchmarks/render/{{rendered}}/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/render/{{rendered}}/{{task}}.log",
+    resources:
+        **resources_of("render"),
     shell:
         "pamae render --demos {input.demos} --out {output} --size {params.size} --overwrite > {log} 2>&1"
 
@@ -61,6 +65,8 @@ rule label:
         f"{RESULTS}/benchmarks/label/{{task}}.tsv"
     log:
         f"{RESULTS}/logs/label/{{task}}.log",
+    resources:
+        **resources_of("label"),
     shell:
         "pamae label --demos {input.demos} --out {output} --delta-g {params.delta_g}"
         " --delta-v {params.delta_v} --delta-c {params.delta_c} --overwrite > {log} 2>&1"
@@ -72,13 +78,15 @@ rule data_summary:
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
         code=code("data/summary.py"),
     output:
-        "reports/data_summary.csv",
+        reported(f"{REPORTS}/data_summary.csv", "data", "Data"),
     params:
         scale=SCALE,
     conda:
         CONDA_ENV
     log:
         f"{RESULTS}/logs/data_summary.log",
+    resources:
+        **resources_of("data_summary"),
     shell:
         "pamae data-summary --demos {input.demos} --labels {input.labels} --scale {params.scale}"
         " --out {output} > {log} 2>&1"
@@ -90,10 +98,12 @@ rule contact_sheet:
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
         code=code("data/contact_sheet.py", "data/render.py"),
     output:
-        "reports/figures/tasks.png",
+        reported(f"{REPORTS}/figures/tasks.png", "data", "Data"),
     conda:
         CONDA_ENV
     log:
         f"{RESULTS}/logs/contact_sheet.log",
+    resources:
+        **resources_of("contact_sheet"),
     shell:
         "pamae contact-sheet --demos {input.demos} --labels {input.labels} --out {output} > {log} 2>&1"

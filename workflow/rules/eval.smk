@@ -26,6 +26,8 @@ rule evaluate:
         f"{RESULTS}/logs/eval/{{method}}/seed{{seed}}/{{task}}.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("evaluate"),
     shell:
         "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
         " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
@@ -46,5 +48,7 @@ rule method_summary:
         f"{RESULTS}/logs/method_summary/{{method}}.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("method_summary"),
     shell:
         "pamae method-summary --episodes {input.episodes} --out {output} > {log} 2>&1"

@@ -11,30 +11,33 @@ rule report:
         ],
         code=code("report.py", "metrics.py"),
     output:
-        table1="reports/table1.csv",
-        table2="reports/table2.csv",
-        routing="reports/routing.csv",
-        success="reports/success.csv",
-        averages="reports/averages.csv",
-        claims="reports/claims.csv",
-        comparison="reports/comparison.md",
+        table1=reported(f"{REPORTS}/table1.csv", "table1", "Tables"),
+        table2=reported(f"{REPORTS}/table2.csv", "table2", "Tables"),
+        routing=reported(f"{REPORTS}/routing.csv", "routing", "Tables"),
+        success=reported(f"{REPORTS}/success.csv", "success", "Tables"),
+        averages=f"{REPORTS}/averages.csv",
+        claims=reported(f"{REPORTS}/claims.csv", "claims", "Claims"),
+        comparison=reported(f"{REPORTS}/comparison.md", "comparison", "Claims"),
     params:
         scale=SCALE,
         paper=lambda w, input: Path(input.paper[0]).parent,
+        out_dir=lambda w, output: Path(output.table1).parent,
     log:
         f"{RESULTS}/logs/report.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("report"),
     shell:
         "pamae report --episodes {input.episodes} --routing {input.routing} --paper {params.paper}"
-        " --scale {params.scale} --out-dir reports > {log} 2>&1"
+        " --scale {params.scale} --out-dir {params.out_dir} > {log} 2>&1"
 
 
 rule params_table:
     input:
         code=code(*MODEL_CODE),
     output:
-        "reports/params.csv",
+        reported(f"{REPORTS}/params.csv", "params", "Tables"),
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
@@ -43,20 +46,22 @@ rule params_table:
         f"{RESULTS}/logs/params.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("params_table"),
     shell:
         "python -m pamae.models.summary --config {params.config} --scale {params.scale} --csv {output} > {log} 2>&1"
 
 
 rule figures:
     input:
-        success="reports/success.csv",
+        success=f"{REPORTS}/success.csv",
         routing=eval_outputs(".routing.parquet"),
         losses=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
         code=code("figures.py", "report.py", "metrics.py"),
     output:
-        success="reports/figures/success.png",
-        usage="reports/figures/expert_usage.png",
-        curves="reports/figures/training_curves.png",
+        success=reported(f"{REPORTS}/figures/success.png", "figures", "Figures"),
+        usage=reported(f"{REPORTS}/figures/expert_usage.png", "figures", "Figures"),
+        curves=reported(f"{REPORTS}/figures/training_curves.png", "figures", "Figures"),
     params:
         losses=lambda w, input: [f"{run}/losses.csv" for run in input.losses],
         out_dir=lambda w, output: Path(output.success).parent,
@@ -64,6 +69,8 @@ rule figures:
         f"{RESULTS}/logs/figures.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("figures"),
     shell:
         "pamae figures --success {input.success} --routing {input.routing} --losses {params.losses}"
         " --out-dir {params.out_dir} > {log} 2>&1"

@@ -27,6 +27,8 @@ rule pretrain:
         f"{RESULTS}/logs/pretrain/{{backbone}}.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("pretrain"),
     shell:
         "pamae train --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
         " --scale {params.scale} --demos {input.demos} --out {output} --overwrite {params.holdout}"
@@ -55,6 +57,8 @@ rule finetune:
         f"{RESULTS}/logs/finetune/{{method}}/seed{{seed}}.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("finetune"),
     shell:
         "pamae train --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
         " --config {params.config} --scale {params.scale} --init {input.pretrained}/model.pt"

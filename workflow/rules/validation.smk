@@ -7,11 +7,13 @@ rule validation_report:
         runs=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
         code=code("validation_report.py"),
     output:
-        table="reports/validation.csv",
-        figure="reports/figures/validation_curves.png",
+        table=reported(f"{REPORTS}/validation.csv", "validation", "Validation"),
+        figure=reported(f"{REPORTS}/figures/validation_curves.png", "validation", "Validation"),
     log:
         f"{RESULTS}/logs/validation_report.log",
     conda:
         CONDA_ENV
+    resources:
+        **resources_of("validation_report"),
     shell:
         "pamae validation-report --runs {input.runs} --out {output.table} --figure {output.figure} > {log} 2>&1"

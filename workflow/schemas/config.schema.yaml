@@ -2,7 +2,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: PAMAE workflow configuration
 type: object
 additionalProperties: false
-required: [scale, seed, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
+required: [scale, published_scale, seed, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
 $defs:
   data:
     type: object
@@ -32,6 +32,18 @@ $defs:
       model: {$ref: "#/$defs/model"}
       train: {$ref: "#/$defs/train"}
       eval: {$ref: "#/$defs/eval"}
+      # per rule (`default` for the rest): what a job asks a scheduler for
+      resources:
+        type: object
+        propertyNames:
+          enum: [default, collect, render, label, data_summary, contact_sheet, pretrain, finetune,
+                 evaluate, method_summary, report, params_table, figures, validation_report, video]
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          properties:
+            mem_mb: {type: integer, minimum: 1}
+            runtime: {type: integer, minimum: 1}
   eval:
     type: object
     additionalProperties: false
@@ -134,6 +146,7 @@ $defs:
         then: {required: [lambda_progress, lambda_forward, guidance_scale]}
 properties:
   scale: {type: string}
+  published_scale: {type: string}
   seed: {type: integer, minimum: 0}
   tasks:
     type: array
@@ -167,3 +180,12 @@ properties:
     minProperties: 1
     propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
     additionalProperties: {$ref: "#/$defs/method"}
+  # optional: absent, the `videos` target has nothing to make
+  videos:
+    type: object
+    additionalProperties: false
+    required: [methods, size, fps]
+    properties:
+      methods: {type: array, uniqueItems: true, items: {type: string}}
+      size: {type: integer, minimum: 16, maximum: 1024}
+      fps: {type: number, exclusiveMinimum: 0}

@@ -1,0 +1,500 @@
+"""`pamae video`: an MP4 of one evaluation trial, replayed exactly as `pamae eval` ran it.
+
+A trial is a pure function of its trial seed (the env seed of `pamae eval`): the scene, the
+policy's flow noise and a control's action noise are all keyed by it (pamae.eval.Trial). The
+replay runs that trial through `pamae.eval.run_episodes` itself, alone (results do not depend
+on the batch), with the policy observing at its own image size; a step hook records the sim
+state after the reset and after every executed step. The frames are then rendered from those
+states at --size by a separate env rebuilt from the trial's MJCF, as `pamae render` does, so
+the video size never touches the trial. Frames: steps + 1 (the initial state, then the state
+after each executed action), played at --fps (20 = the control rate, real time).
+
+Each frame: agentview | wrist side by side, and a band below with the step, the post-hoc phase
+label of that step (the labeler of `pamae eval`'s routing table, on the replayed trajectory),
+the dominant expert of the chunk being executed (argmax of its flow-averaged router weights,
+as in the routing table; "-" for dense methods), g_t with a bar, a phase timeline, and the
+caption: method, task, training seed, trial seed and the replay's outcome beside the
+evaluation's. Given the evaluation tables (--episodes), the replay is compared with the
+recorded episode (success and steps) and, when the routing table sits beside it
+(X.routing.parquet), chunk by chunk; the result is `replay_matches` in the sidecar JSON (and
+in red on the frames when false). The video shows what the replay did, never the record.
+
+    pamae video --policy model.pt --episodes eval/x.parquet ... --trial-seed 1000003 --out v.mp4
+    pamae video --policy s0.pt s1.pt --episodes s0.parquet s1.parquet ... --pick --out-dir DIR
+
+--pick writes DIR/success.mp4 and DIR/failure.mp4, the first successful and the first failed
+trial by trial seed over the tables, each with its .json, and DIR/index.csv (one row per
+outcome; `file` empty where no trial had that outcome).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from PIL import Image, ImageDraw, ImageFont
+
+import pamae.eval as ev
+from pamae.data.labels import phase_labels
+from pamae.data.store import atomic_file
+from pamae.tasks import add_randomization_argument, get_task, make_env
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.rollout import restore_scene
+
+PHASE_NAMES = ("pre-contact", "contact", "post-contact")  # paper Sec. III-C
+PHASE_COLORS = ((66, 133, 244), (251, 140, 0), (52, 168, 83))
+INDEX_COLUMNS = [
+    "method",
+    "task",
+    "outcome",
+    "seed",
+    "trial_seed",
+    "file",
+    "replay_success",
+    "replay_matches",
+    "note",
+]
+
+
+@dataclass
+class Recording:
+    """What the step hook reads from the trial's env: its scene and each state's g_t."""
+
+    ep_meta: dict | None = None
+    model_file: str = ""
+    states: list[np.ndarray] = field(default_factory=list)
+    gripper: list[float] = field(default_factory=list)
+
+    def __call__(self, index: int, env: PamaeTask) -> None:
+        if self.ep_meta is None:
+            self.ep_meta, self.model_file = env.get_ep_meta(), env.sim.model.get_xml()
+        self.states.append(np.array(env.sim.get_state().flatten()))
+        self.gripper.append(env.gripper_opening())
+
+
+@dataclass
+class Replay:
+    log: ev.EpisodeLog
+    recording: Recording
+    chunks: pd.DataFrame  # the routing-table rows of the trial (pamae.eval.chunk_rows)
+    phases: np.ndarray  # post-hoc phase label per executed step
+
+
+def replay_trial(
+    policy: ev.ChunkPolicy,
+    task_id: str,
+    trial_seed: int,
+    execute: int,
+    thresholds: dict,
+    max_steps: int | None = None,
+    randomization: float = 1.0,
+    action_noise: float = 0.0,
+    keys: dict | None = None,
+) -> Replay:
+    """Run trial `trial_seed` exactly as `pamae.eval.evaluate` does, recording its states."""
+    if trial_seed < 0:
+        raise ValueError(f"--trial-seed must be >= 0, got {trial_seed}")
+    if execute <= 0:
+        raise ValueError(f"--execute must be positive, got {execute}")
+    max_steps = max_steps or get_task(task_id).env_cls.default_horizon  # as evaluate()
+    recording = Recording()
+    envs = ev.make_eval_envs(task_id, 1, policy, randomization)
+    try:
+        (log,) = ev.run_episodes(
+            envs, policy, [trial_seed], execute, max_steps, action_noise, on_step=recording
+        )
+    finally:
+        envs[0].close()
+    if not recording.states:
+        raise ValueError(
+            f"trial seed {trial_seed} failed at its reset, there is nothing to show: {log.failure}"
+        )
+    keys = keys or {"task": task_id, "env_seed": trial_seed}
+    chunks = pd.DataFrame(ev.chunk_rows(log, keys, thresholds))
+    phases = (
+        phase_labels(np.asarray(log.gripper), np.stack(log.eef_pos), **thresholds)
+        if log.steps
+        else np.zeros(1)
+    )
+    return Replay(log, recording, chunks, np.asarray(phases, dtype=int))
+
+
+def render_states(task_id: str, recording: Recording, size: int, randomization: float) -> list[np.ndarray]:
+    """(size, 2 * size, 3) agentview | wrist images of every recorded state (`pamae render`'s way)."""
+    env = make_env(
+        task_id,
+        has_offscreen_renderer=True,
+        camera_size=size,
+        randomization=randomization,
+        observations=False,
+    )
+    try:
+        restore_scene(env, recording.ep_meta, recording.model_file)
+        frames = []
+        for state in recording.states:
+            env.sim.set_state_from_flattened(state)
+            env.sim.forward()
+            views = env.render_cameras()
+            frames.append(np.concatenate([views["agentview"], views["robot0_eye_in_hand"]], axis=1))
+    finally:
+        env.close()
+    return frames
+
+
+def wrap(text: str, font: ImageFont.FreeTypeFont, width: int) -> list[str]:
+    """`text` broken at spaces into lines no wider than `width` pixels (a long word stays whole)."""
+    lines: list[str] = []
+    for word in text.split(" "):
+        if lines and font.getlength(f"{lines[-1]} {word}") <= width:
+            lines[-1] = f"{lines[-1]} {word}"
+        else:
+            lines.append(word)
+    return lines
+
+
+class Overlay:
+    """The band under the camera images: per-frame labels, a phase timeline and the caption.
+
+    Rows: phase label | dominant expert, g_t with a bar | step, the timeline (one column per
+    step, coloured by phase, with a cursor), then the caption's parts, each wrapped to the
+    width. A pair that does not fit one row (small frames) takes two; every frame's band is
+    the same size.
+    """
+
+    MARGIN = 3
+
+    def __init__(self, width: int, size: int, phases: np.ndarray, caption: list[tuple[str, bool]]):
+        self.width, self.phases = width, phases
+        self.font = ImageFont.load_default(size=int(np.clip(size // 10, 8, 16)))
+        self.row = int(self.font.getbbox("Ag")[3]) + 3
+        inner = width - 2 * self.MARGIN
+        widest = (
+            ("phase 2 post-contact", "expert 5"),
+            ("g_t 1.00 " + "m" * 6, f"t {len(phases)}/{len(phases)}"),
+        )
+        self.split = [self.font.getlength(a) + self.font.getlength(b) + 8 > inner for a, b in widest]
+        # caption: (text, red) parts, each wrapped to the width
+        self.caption = [(line, red) for text, red in caption for line in wrap(text, self.font, inner)]
+        self.timeline_y = (sum(self.split) + 2) * self.row + 2
+        self.band = self.timeline_y + 6 + len(self.caption) * self.row + 2
+        self.band += (size + self.band) % 2  # H.264 yuv420p needs even sides
+        strip = np.array([PHASE_COLORS[p] for p in phases], dtype=np.uint8)
+        columns = np.minimum((np.arange(width) * len(phases)) // width, len(phases) - 1)
+        self.timeline = np.repeat(strip[columns][None], 4, axis=0)
+
+    def frame(
+        self, cameras: np.ndarray, t: int, steps: int, phase: int, expert: int, gripper: float
+    ) -> np.ndarray:
+        band = Image.new("RGB", (self.width, self.band), (24, 24, 24))
+        draw, font, row, x = ImageDraw.Draw(band), self.font, self.row, self.MARGIN
+        y = 2
+
+        def pair(left: str, right: str, split: bool) -> None:
+            nonlocal y
+            draw.text((x + row - 2, y), left, fill="white", font=font)
+            if split:
+                y += row
+            draw.text((self.width - x - font.getlength(right), y), right, fill="white", font=font)
+            y += row
+
+        draw.rectangle((x, y + 2, x + row - 6, y + row - 4), fill=PHASE_COLORS[phase])
+        pair(f"phase {phase} {PHASE_NAMES[phase]}", f"expert {expert if expert >= 0 else '-'}", self.split[0])
+        left, right = (
+            x + row - 2 + font.getlength("g_t 0.00 "),
+            x + row - 2 + font.getlength("g_t 1.00 " + "m" * 6),
+        )
+        draw.rectangle((left, y + 3, right, y + row - 3), outline=(160, 160, 160))
+        draw.rectangle((left, y + 3, left + (right - left) * gripper, y + row - 3), fill=(200, 200, 200))
+        pair(f"g_t {gripper:.2f}", f"t {t}/{steps}", self.split[1])
+        for index, (line, red) in enumerate(self.caption):
+            color = (255, 90, 90) if red else (210, 210, 210)
+            draw.text((x, self.timeline_y + 6 + index * row), line, fill=color, font=font)
+        band = np.asarray(band).copy()
+        band[self.timeline_y : self.timeline_y + 4] = self.timeline
+        cursor = min(t * self.width // max(steps, 1), self.width - 1)
+        band[self.timeline_y - 1 : self.timeline_y + 5, cursor] = 255
+        return np.concatenate([cameras, band], axis=0)
+
+
+def write_mp4(frames: list[np.ndarray], out: Path, fps: float) -> None:
+    """H.264 yuv420p MP4 (browsers and players read it), written atomically."""
+    import imageio.v2 as imageio
+
+    with atomic_file(out, overwrite=True) as tmp:
+        part = tmp.with_name(tmp.name + ".mp4")  # ffmpeg picks the container by the extension
+        try:
+            writer = imageio.get_writer(
+                part,
+                format="FFMPEG",
+                fps=fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                macro_block_size=1,  # the frames already have even sides; no rescaling
+                ffmpeg_log_level="error",
+                output_params=["-movflags", "+faststart", "-threads", "1"],
+            )
+            with writer:
+                for frame in frames:
+                    writer.append_data(frame)
+            os.replace(part, tmp)
+        finally:
+            part.unlink(missing_ok=True)
+
+
+def outcome_text(log: ev.EpisodeLog) -> str:
+    if log.success:
+        return f"success at step {log.steps}"
+    if log.failure:
+        return f"failure at step {log.steps} ({log.failure.split(' | ')[0]})"
+    return f"failure (time limit, {log.steps} steps)"
+
+
+def compare(replay: Replay, record: pd.Series | None, routing: pd.DataFrame | None) -> dict:
+    """replay_matches: the replay's success and steps (and, with routing, every chunk) equal the record's."""
+    if record is None:
+        return {"eval_success": None, "eval_steps": None, "routing_matches": None, "replay_matches": None}
+    matches = bool(record["success"]) == replay.log.success and int(record["steps"]) == replay.log.steps
+    routing_matches = None
+    if routing is not None and "env_seed" in routing:  # a table of no chunks has no columns
+        recorded = routing[routing["env_seed"] == int(record["env_seed"])].sort_values("chunk")
+        routing_matches = len(recorded) == len(replay.chunks)
+        for column in ("start_step", "dominant_expert", "phase"):
+            routing_matches = routing_matches and recorded[column].tolist() == replay.chunks[column].tolist()
+        if routing_matches and recorded["weights"].notna().any():
+            routing_matches = all(
+                np.array_equal(np.asarray(a, dtype=np.float32), np.asarray(b, dtype=np.float32))
+                for a, b in zip(recorded["weights"], replay.chunks["weights"], strict=True)
+            )
+        matches = matches and routing_matches
+    return {
+        "eval_success": bool(record["success"]),
+        "eval_steps": int(record["steps"]),
+        "routing_matches": routing_matches,
+        "replay_matches": bool(matches),
+    }
+
+
+def make_video(
+    policy: ev.ChunkPolicy,
+    method: str,
+    task_id: str,
+    trial_seed: int,
+    out: Path,
+    execute: int,
+    thresholds: dict,
+    size: int = 128,
+    fps: float = 20.0,
+    max_steps: int | None = None,
+    randomization: float = 1.0,
+    action_noise: float = 0.0,
+    record: pd.Series | None = None,
+    routing: pd.DataFrame | None = None,
+) -> dict:
+    """Replay one trial, write its MP4 to `out` and its description to out.json; return that."""
+    if size < 16:
+        raise ValueError(f"--size must be at least 16 pixels, got {size}")
+    if not fps > 0:
+        raise ValueError(f"--fps must be positive, got {fps}")
+    start = time.perf_counter()
+    keys = None if record is None else {k: record[k] for k in ("task", "seed", "trial", "env_seed")}
+    replay = replay_trial(
+        policy, task_id, trial_seed, execute, thresholds, max_steps, randomization, action_noise, keys
+    )
+    info = {
+        "method": method,
+        "task": task_id,
+        "seed": None if record is None else int(record["seed"]),
+        "trial_seed": int(trial_seed),
+        "replay_success": replay.log.success,
+        "steps": replay.log.steps,
+        "failure": replay.log.failure,
+        **compare(replay, record, routing),
+    }
+    replayed = time.perf_counter()
+    cameras = render_states(task_id, replay.recording, size, randomization)
+    seed = "" if info["seed"] is None else f"training seed {info['seed']}, "
+    caption = [(f"{method}, {task_id}", False), (f"{seed}trial seed {trial_seed}", False)]
+    alarm = info["replay_matches"] is False
+    caption.append((f"replay: {outcome_text(replay.log)}", alarm))
+    if record is not None:
+        recorded = f"eval: {'success' if info['eval_success'] else 'failure'} at step {info['eval_steps']}"
+        caption.append((recorded + (" - MISMATCH" if alarm else ""), alarm))
+    overlay = Overlay(2 * size, size, replay.phases, caption)
+    starts = replay.chunks["start_step"].to_numpy() if len(replay.chunks) else np.zeros(1, dtype=int)
+    experts = replay.chunks["dominant_expert"].to_numpy() if len(replay.chunks) else np.full(1, -1)
+    frames = []
+    for t, image in enumerate(cameras):
+        step = min(t, len(replay.phases) - 1)
+        chunk = max(int(np.searchsorted(starts, step, side="right")) - 1, 0)
+        gripper = replay.recording.gripper[t]
+        frames.append(overlay.frame(image, t, replay.log.steps, replay.phases[step], experts[chunk], gripper))
+    write_mp4(frames, Path(out), fps)
+    info.update(
+        file=Path(out).name,
+        frames=len(frames),
+        fps=fps,
+        width=int(frames[0].shape[1]),
+        height=int(frames[0].shape[0]),
+        bytes=Path(out).stat().st_size,
+        replay_s=round(replayed - start, 2),
+        video_s=round(time.perf_counter() - replayed, 2),
+    )
+    with atomic_file(Path(out).with_suffix(".json"), overwrite=True) as tmp:
+        tmp.write_text(json.dumps(info, indent=1) + "\n")
+    return info
+
+
+# ----- evaluation tables ----------------------------------------------------------------------
+def read_tables(paths: list[Path], task_id: str, method: str) -> pd.DataFrame:
+    """The episode rows of `pamae eval` tables, with `table` = the index of each row's file."""
+    tables = []
+    for index, path in enumerate(paths):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"evaluation table {path} does not exist")
+        table = pd.read_parquet(path).assign(table=index)
+        for column, wanted in (("task", task_id), ("method", method)):
+            found = sorted(set(table[column])) if column in table else []
+            if found and found != [wanted]:
+                raise ValueError(f"{path} holds {column} {found}, not --{column} {wanted}")
+        tables.append(table)
+    return pd.concat(tables, ignore_index=True).sort_values("env_seed", kind="stable")
+
+
+def routing_beside(path: Path) -> pd.DataFrame | None:
+    """The routing table `pamae eval` writes beside an episodes table (X.routing.parquet), if any."""
+    routing = Path(path).with_suffix(".routing.parquet")
+    return pd.read_parquet(routing) if routing.is_file() else None
+
+
+def check_record(record: pd.Series, action_noise: float, force_experts: list[int] | None) -> None:
+    """The replay must run the trial as recorded: same action noise, same forced experts."""
+    if "action_noise" in record and float(record["action_noise"]) != float(action_noise):
+        raise ValueError(
+            f"trial seed {record['env_seed']} was evaluated with --action-noise {record['action_noise']},"
+            f" not {action_noise}"
+        )
+    forced = ",".join(map(str, force_experts or []))
+    if "forced_experts" in record and str(record["forced_experts"]) != forced:
+        raise ValueError(
+            f"trial seed {record['env_seed']} was evaluated with --force-experts"
+            f" {record['forced_experts'] or '(none)'!r}, not {forced or '(none)'!r}"
+        )
+
+
+def pick(table: pd.DataFrame) -> dict[str, pd.Series | None]:
+    """The first successful and the first failed trial by trial seed (None where there is none)."""
+    return {
+        outcome: (rows.iloc[0] if len(rows) else None)
+        for outcome, rows in (("success", table[table["success"]]), ("failure", table[~table["success"]]))
+    }
+
+
+# ----- command line ---------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--policy", type=Path, nargs="+", required=True, help="checkpoint(s); one per --episodes table"
+    )
+    parser.add_argument("--method", required=True, help="method id (as in the evaluation tables)")
+    parser.add_argument("--task", required=True, help="task id")
+    parser.add_argument(
+        "--episodes", type=Path, nargs="+", default=[], help="`pamae eval` tables to compare with / pick from"
+    )
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--trial-seed", type=int, help="the trial's env seed (column env_seed of the tables)")
+    which.add_argument("--pick", action="store_true", help="first success and first failure of the tables")
+    parser.add_argument("--out", type=Path, help="MP4 to write (with --trial-seed)")
+    parser.add_argument("--out-dir", type=Path, help="directory to write (with --pick)")
+    parser.add_argument(
+        "--execute", type=int, required=True, help="actions executed per chunk (E), as in eval"
+    )
+    parser.add_argument("--delta-g", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument("--delta-v", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument("--delta-c", type=float, required=True, help="phase labeler threshold")
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="time limit, as in eval (default: the task's)"
+    )
+    add_randomization_argument(parser)
+    parser.add_argument(
+        "--action-noise", type=float, default=0.0, metavar="SIGMA", help="as in eval (default 0)"
+    )
+    parser.add_argument("--force-experts", type=ev.expert_ids, default=None, metavar="IDS", help="as in eval")
+    parser.add_argument(
+        "--size", type=int, default=128, help="video frame side per camera in pixels (default 128)"
+    )
+    parser.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20: real time)")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+
+
+def run(args: argparse.Namespace) -> None:
+    import torch
+
+    from pamae.models.policy import load_policy
+
+    torch.set_num_threads(args.threads)
+    get_task(args.task)
+    if args.episodes and len(args.policy) != len(args.episodes):
+        raise ValueError(
+            f"give one --policy per --episodes table, got {len(args.policy)} and {len(args.episodes)}"
+        )
+    if not args.episodes and (args.pick or len(args.policy) > 1):
+        raise ValueError("--pick and several --policy need the --episodes tables")
+    if args.pick and args.out_dir is None or args.trial_seed is not None and args.out is None:
+        raise ValueError("--trial-seed writes --out FILE.mp4, --pick writes --out-dir DIR")
+    for path in args.policy:
+        if not path.is_file():
+            raise FileNotFoundError(f"policy checkpoint {path} does not exist")
+    table = read_tables(args.episodes, args.task, args.method) if args.episodes else None
+    thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
+
+    def video(record: pd.Series | None, trial_seed: int, out: Path) -> dict:
+        index = 0 if record is None else int(record["table"])
+        if record is not None:
+            check_record(record, args.action_noise, args.force_experts)
+        policy = load_policy(args.policy[index], force_experts=args.force_experts)
+        routing = None if record is None else routing_beside(args.episodes[index])
+        return make_video(
+            policy, args.method, args.task, trial_seed, out, args.execute, thresholds, args.size, args.fps,
+            args.max_steps, args.randomization, args.action_noise, record, routing,
+        )  # fmt: skip
+
+    if not args.pick:
+        record = None
+        if table is not None:
+            rows = table[table["env_seed"] == args.trial_seed]
+            if not len(rows):
+                seeds = table["env_seed"]
+                raise ValueError(
+                    f"trial seed {args.trial_seed} is not in {', '.join(map(str, args.episodes))}"
+                    f" (their trial seeds: {seeds.min()}..{seeds.max()})"
+                )
+            record = rows.iloc[0]
+        print(json.dumps(video(record, args.trial_seed, args.out)))
+        return
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for outcome, record in pick(table).items():
+        row = {"method": args.method, "task": args.task, "outcome": outcome}
+        if record is None:
+            seeds = ", ".join(map(str, sorted(set(table["seed"].astype(int)))))
+            note = f"no {outcome} among the {len(table)} evaluated trials (training seeds {seeds})"
+            rows.append({**row, "file": "", "note": note})
+            continue
+        info = video(record, int(record["env_seed"]), args.out_dir / f"{outcome}.mp4")
+        note = "" if info["replay_matches"] else "the replay differs from the evaluation: see the .json"
+        rows.append(
+            {
+                **row,
+                **{k: info[k] for k in ("seed", "trial_seed", "file", "replay_success", "replay_matches")},
+                "note": note,
+            }
+        )
+    index = pd.DataFrame(rows, columns=INDEX_COLUMNS).astype({"seed": "Int64", "trial_seed": "Int64"})
+    with atomic_file(args.out_dir / "index.csv", overwrite=True) as tmp:
+        index.to_csv(tmp, index=False)
+    print(index.to_string(index=False))

@@ -1,0 +1,56 @@
+# Rollout videos: per method of `videos.methods` and task, the first successful and the first
+# failed evaluation trial by trial seed over the evaluated seeds, replayed exactly as `pamae eval`
+# ran them (same checkpoint, trial seed, E, time limit, randomization and action noise: the
+# evaluate rule's own params). Each job writes one directory: success.mp4 / failure.mp4 where
+# such a trial exists, a .json beside each (replay_matches) and index.csv (a row per outcome).
+VIDEOS = config.get("videos", {"methods": []})  # the block is optional: absent, no videos
+for _method in VIDEOS["methods"]:
+    if _method not in config["methods"]:
+        raise WorkflowError(f"videos.methods: {_method!r} is not a method of `methods:`")
+# the evaluation outputs of one method and task, every seed; suffix "" or ".routing"
+EVALUATED = f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{{suffix}}.parquet"
+
+
+rule video:
+    input:
+        episodes=lambda w: expand(EVALUATED, method=w.method, seed=SEEDS, task=w.task, suffix=""),
+        routing=lambda w: expand(EVALUATED, method=w.method, seed=SEEDS, task=w.task, suffix=".routing"),
+        train=lambda w: expand(f"{RESULTS}/methods/{policy_method(w.method)}/seed{{seed}}/train", seed=SEEDS),
+        code=code("video.py", "tasks/rollout.py") + EVAL_CODE,
+    output:
+        report(
+            directory(f"{REPORTS}/videos/{{method}}/{{task}}"),
+            patterns=["{name}.mp4"],
+            caption=str(REPO / "workflow" / "report" / "videos.rst"),
+            category="Videos",
+            subcategory="{method}",
+        ),
+    wildcard_constraints:
+        method="[a-z][a-z0-9_]*",
+    params:
+        policies=lambda w, input: [f"{train}/model.pt" for train in input.train],
+        execute=rules.evaluate.params.execute,
+        max_steps=rules.evaluate.params.max_steps,
+        randomization=rules.evaluate.params.randomization,
+        labels=rules.evaluate.params.labels,
+        action_noise=rules.evaluate.params.action_noise,
+        size=VIDEOS.get("size"),
+        fps=VIDEOS.get("fps"),
+    benchmark:
+        f"{RESULTS}/benchmarks/video/{{method}}/{{task}}.tsv"
+    log:
+        f"{RESULTS}/logs/video/{{method}}/{{task}}.log",
+    conda:
+        CONDA_ENV
+    resources:
+        **resources_of("video"),
+    shell:
+        "pamae video --pick --policy {params.policies} --episodes {input.episodes} --method {wildcards.method}"
+        " --task {wildcards.task} --execute {params.execute} {params.max_steps} --randomization {params.randomization}"
+        " --delta-g {params.labels[delta_g]} --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
+        " --action-noise {params.action_noise} --size {params.size} --fps {params.fps} --out-dir {output} > {log} 2>&1"
+
+
+rule videos:
+    input:
+        expand(f"{REPORTS}/videos/{{method}}/{{task}}", method=VIDEOS["methods"], task=TASKS),
