@@ -184,8 +184,11 @@ def test_nothing_reruns_when_nothing_changed(smoke_run):
 
 def test_threshold_change_reruns_labels_but_not_collection(smoke_run):
     changed = override(smoke_run, "labels", "phase_labels: {delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}\n")
+    resolved = smoke_run / "results" / "smoke" / "config.yaml"  # what `pamae train` jobs read
+    before = resolved.read_text()
     result = snakemake(smoke_run, "all", "--dry-run", "--configfile", changed)
     assert result.returncode == 0, result.stderr[-2000:]
+    assert resolved.read_text() == before, "a dry run rewrote the configuration that jobs read"
     jobs = planned_jobs(result.stdout)
     assert jobs.get("label") == len(TASK_IDS) and jobs.get("finetune") == 9
     assert "collect" not in jobs and "render" not in jobs and "pretrain" not in jobs

@@ -109,9 +109,14 @@ def as_json(value):
 # an input: each job names the blocks it uses in its params, so only the affected jobs rerun.
 RESOLVED_CONFIG = Path(RESULTS) / "config.yaml"
 _resolved = yaml.safe_dump(dict(config), sort_keys=True)
-if not RESOLVED_CONFIG.exists() or RESOLVED_CONFIG.read_text() != _resolved:
-    RESOLVED_CONFIG.parent.mkdir(parents=True, exist_ok=True)
-    RESOLVED_CONFIG.write_text(_resolved)
+
+
+# Written when a run starts, not when the Snakefile is parsed: a dry run
+# (`snakemake -n --configfile other.yaml`) must not change what running jobs read.
+onstart:
+    if not RESOLVED_CONFIG.exists() or RESOLVED_CONFIG.read_text() != _resolved:
+        RESOLVED_CONFIG.parent.mkdir(parents=True, exist_ok=True)
+        RESOLVED_CONFIG.write_text(_resolved)
 
 
 def eval_outputs(suffix):
