@@ -41,7 +41,7 @@ from tqdm import tqdm
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae.controls import ActionNoise  # noqa: E402
-from pamae.data.labels import phase_labels  # noqa: E402
+from pamae.data.labels import add_threshold_arguments, phase_labels  # noqa: E402
 from pamae.data.store import atomic_file  # noqa: E402
 from pamae.tasks import add_randomization_argument, get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
@@ -363,9 +363,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, required=True, help="episodes to run")
     parser.add_argument("--execute", type=int, required=True, help="actions executed per chunk (E)")
     parser.add_argument("--eval-seed-start", type=int, required=True, help="first evaluation env seed")
-    parser.add_argument("--delta-g", type=float, required=True, help="phase labeler threshold")
-    parser.add_argument("--delta-v", type=float, required=True, help="phase labeler threshold")
-    parser.add_argument("--delta-c", type=float, required=True, help="phase labeler threshold")
+    add_threshold_arguments(parser)
     parser.add_argument(
         "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
     )

@@ -41,7 +41,7 @@ import pandas as pd
 from PIL import Image, ImageDraw, ImageFont
 
 import pamae.eval as ev
-from pamae.data.labels import phase_labels
+from pamae.data.labels import add_threshold_arguments, phase_labels
 from pamae.data.store import atomic_file
 from pamae.tasks import add_randomization_argument, get_task, make_env
 from pamae.tasks.base import PamaeTask
@@ -413,9 +413,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--execute", type=int, required=True, help="actions executed per chunk (E), as in eval"
     )
-    parser.add_argument("--delta-g", type=float, required=True, help="phase labeler threshold")
-    parser.add_argument("--delta-v", type=float, required=True, help="phase labeler threshold")
-    parser.add_argument("--delta-c", type=float, required=True, help="phase labeler threshold")
+    add_threshold_arguments(parser)
     parser.add_argument(
         "--max-steps", type=int, default=None, help="time limit, as in eval (default: the task's)"
     )

@@ -95,10 +95,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
     parser.add_argument("--out", type=Path, required=True, help="labels parquet file to create")
     parser.add_argument("--config", type=Path, default=None, help="read thresholds from this config")
-    parser.add_argument("--delta-g", type=float, default=None, help="gripper-closing threshold")
-    parser.add_argument("--delta-v", type=float, default=None, help="eef speed threshold (m/step)")
-    parser.add_argument("--delta-c", type=float, default=None, help="closed-gripper threshold on g_t")
+    add_threshold_arguments(parser, required=False)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def add_threshold_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    """--delta-g/v/c, the labeler's thresholds, for every step that labels phases."""
+    parser.add_argument("--delta-g", type=float, required=required, help="gripper-closing threshold")
+    parser.add_argument("--delta-v", type=float, required=required, help="eef speed threshold (m/step)")
+    parser.add_argument("--delta-c", type=float, required=required, help="closed-gripper threshold on g_t")
 
 
 def thresholds(args: argparse.Namespace) -> dict[str, float]:
