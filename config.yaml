@@ -55,6 +55,7 @@ scales:
     # max_steps: episode time limit (null: the task's own horizon); batch: trials run in lockstep
     # by one process, one policy call per re-plan (null: all of them; results do not depend on it)
     eval: {seeds: 1, trials: 1, execute: 8, max_steps: 48, batch: null}
+    device: cpu
     resources: {default: {mem_mb: 2000, runtime: 10}}
   cpu:
     data:
@@ -96,6 +97,8 @@ scales:
     # 10; docs/protocol.md), inside the paper's 5-9 point gains. Batches of 10: a batch of 50
     # builds 50 envs (~0.3 s each) for no faster a job (benchmarks/bench_eval.py --batch)
     eval: {seeds: 2, trials: 50, execute: 8, max_steps: null, batch: 10}
+    # the published numbers are CPU numbers: a GPU would give slightly different ones
+    device: cpu
     # what each job asks a scheduler for (profiles/slurm): MB of memory, minutes of run time;
     # about 3x the largest figure measured on 2 cores (render 1.4 GB and 11 min, pretraining
     # 45 min, a 50-trial evaluation 2 min); local runs schedule by --cores alone
@@ -133,15 +136,17 @@ scales:
       log_every: 50
       validation_episodes: 20
     eval: {seeds: 5, trials: 20, execute: 8, max_steps: null, batch: 10}
-    # not measured at this scale: scaled from the cpu scale's by image area and steps; the
-    # training rules run on CPU until the GPU path exists (issue 16)
+    # training and evaluation on a GPU when the job has one (bf16 autocast; docs/gpu.md)
+    device: auto
+    # not measured at this scale: memory and time scaled from the cpu scale's by image area and
+    # steps, never run on a GPU (docs/gpu.md); one GPU per training and evaluation job
     resources:
       default: {mem_mb: 4000, runtime: 30}
       collect: {mem_mb: 4000, runtime: 120}
       render: {mem_mb: 32000, runtime: 600}
-      pretrain: {mem_mb: 64000, runtime: 4320}
-      finetune: {mem_mb: 32000, runtime: 1440}
-      evaluate: {mem_mb: 16000, runtime: 240}
+      pretrain: {mem_mb: 64000, runtime: 4320, gpu: 1}
+      finetune: {mem_mb: 32000, runtime: 1440, gpu: 1}
+      evaluate: {mem_mb: 16000, runtime: 240, gpu: 1}
       video: {mem_mb: 16000, runtime: 120}
 
 # Policy sizes shared by every scale (scales.<S>.model adds the widths and depths).

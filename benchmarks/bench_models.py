@@ -23,7 +23,7 @@ from pamae.config import load_config
 from pamae.models.config import ACTION_DIM, BACKBONES, NUM_PHASES, STATE_DIM, MethodConfig, ModelConfig
 from pamae.models.context import ContextCache
 from pamae.models.normalize import Normalizer
-from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.objective import draw_noise, finetune_loss, pretrain_loss
 from pamae.models.phase import PHI_DIM
 from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA
@@ -140,7 +140,8 @@ def pretrain_rate(config: dict, scale: str, backbone: str, repeats: int) -> floa
     norm = identity_normalizer()
 
     def step():
-        loss, _ = pretrain_loss(model, batch, norm, torch.Generator().manual_seed(0))
+        noise = draw_noise(b, cfg.horizon, ACTION_DIM, torch.Generator().manual_seed(0))
+        loss, _ = pretrain_loss(model, batch, norm, *noise)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -183,7 +184,8 @@ def finetune_rate(config: dict, scale: str, name: str, repeats: int, n_frames: i
     weights, norm = loss_weights(method, 50, 100), identity_normalizer()
 
     def step():
-        loss, _ = finetune_loss(model, pair, cache, norm, weights, torch.Generator().manual_seed(0))
+        noise = draw_noise(b, cfg.horizon, ACTION_DIM, torch.Generator().manual_seed(0))
+        loss, _ = finetune_loss(model, pair, cache, norm, weights, *noise)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -4,8 +4,15 @@ Trial i of training seed s starts from the env seed `eval_seed_start + s * trial
 from the demo seeds, and the same for every method, so methods are compared on paired states.
 The policy predicts an action chunk of H steps, the first E are executed, then it re-plans;
 camera images are rendered only at re-plan steps and only for a policy that needs them. An
-episode ends at success or at the task's time limit. A simulator failure ends that episode as
-a failure with its reason recorded; it does not stop the job.
+episode ends at success or at the task's time limit.
+
+Failures. What the simulator does wrong ends that episode, recorded in its `failure` column, and
+the job goes on: "reset: ..." (its scene failed to reset), "simulator: ..." (an exception from
+the env: a step, a render, a state read) and "physics: <what>, step t" (pamae.physics: a MuJoCo
+warning, a non-finite qpos/qvel or action, seen after env step t, 0-based; steps = t + 1).
+Everything else is our own code and stops the job: an exception from the policy
+(`new_episode`, `predict_chunks`) is raised as PolicyError naming the task, seed, trials and
+env seeds, so a policy bug can never pass as a failed episode.
 
 A positive control (pamae.controls) runs a trained policy with --action-noise SIGMA: N(0, SIGMA^2)
 on the arm dims of every executed action, from a generator of its own seeded by the env seed.
@@ -43,6 +50,8 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import add_threshold_arguments, phase_labels  # noqa: E402
 from pamae.data.store import atomic_file  # noqa: E402
+from pamae.device import add_device_arguments  # noqa: E402
+from pamae.physics import mj_data, physics_fault, warning_counts  # noqa: E402
 from pamae.tasks import add_randomization_argument, get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
 
@@ -88,6 +97,15 @@ def failure_text(err: Exception) -> str:
     return text + " | " + traceback.format_exc(limit=2).splitlines()[-1][:200]
 
 
+class PolicyError(RuntimeError):
+    """The policy raised: our code, not the simulator, so the job stops (module doc)."""
+
+
+def policy_error(err: Exception, trials: list[Trial]) -> PolicyError:
+    where = ", ".join(f"trial {t.index} (env seed {t.env_seed}, step {t.log.steps})" for t in trials)
+    return PolicyError(f"policy raised on {where}: {type(err).__name__}: {err}")
+
+
 class Trial:
     """One running episode: its env, the policy's memory of it, its action noise and its log.
 
@@ -104,22 +122,28 @@ class Trial:
         action_noise: float,
         on_step: StepHook | None = None,
     ):
-        self.index, self.env, self.on_step = index, env, on_step
+        self.index, self.env, self.env_seed, self.on_step = index, env, env_seed, on_step
         self.log = EpisodeLog()
         self.prev_action: np.ndarray | None = None
         self.prev_gripper: float | None = None
         try:
             env.reset_episode(env_seed)
-            self.memory = policy.new_episode(env_seed)
-            self.noise = ActionNoise(action_noise, env_seed)
-            if on_step is not None:
-                on_step(index, env)
         except Exception as err:  # noqa: BLE001 - a scene that fails to reset is a failed episode
-            self.fail(err)
+            self.fail(f"reset: {failure_text(err)}")
+            return
+        # MuJoCo's warning counters at the episode's start: a fault is a change (pamae.physics)
+        self.warnings_at_reset = warning_counts(mj_data(env.sim))
+        try:
+            self.memory = policy.new_episode(env_seed)
+        except Exception as err:
+            raise policy_error(err, [self]) from err
+        self.noise = ActionNoise(action_noise, env_seed)
+        if on_step is not None:
+            on_step(index, env)
 
-    def fail(self, err: Exception) -> None:
+    def fail(self, failure: str) -> None:
         self.log.success = False
-        self.log.failure = failure_text(err)
+        self.log.failure = failure
 
     def running(self, max_steps: int) -> bool:
         return not self.log.failure and not self.log.success and self.log.steps < max_steps
@@ -141,18 +165,24 @@ class Trial:
             log.gripper.append(env.gripper_opening())
             log.eef_pos.append(env.eef_pos_world())
             self.prev_gripper = log.gripper[-1]
-            _, _, _, info = env.step(action)
+            try:
+                _, _, _, info = env.step(action)
+            except Exception as err:  # noqa: BLE001 - what the env raises is a simulator failure
+                self.fail(f"simulator: {failure_text(err)}")
+                return
             self.prev_action = action.astype(np.float32)  # a_{t-1} as executed, noise included
             log.steps += 1
             if self.on_step is not None:
                 self.on_step(self.index, env)
+            fault = physics_fault(mj_data(env.sim), self.warnings_at_reset, action)
+            if fault is not None:
+                self.fail(f"physics: {fault}, step {log.steps - 1}")
+                return
             if info["success"]:
                 log.success = True
                 break
             if log.steps >= max_steps:
                 break
-        if not np.all(np.isfinite(env.sim.data.qpos)):
-            raise FloatingPointError("simulation state became non-finite")
 
 
 def run_episodes(
@@ -169,9 +199,9 @@ def run_episodes(
 
     Every re-plan asks the policy once for the chunks of all running trials; a finished trial
     frees its env for the next seed. A trial's result does not depend on the batch it ran in
-    (tests/test_eval.py runs the same trials one at a time and in batches). A simulator or
-    policy failure ends the trials it touched as failures with the reason; it never stops the
-    job. `on_finished(index, log)` is called as each trial ends (progress bars); `on_step`
+    (tests/test_eval.py runs the same trials one at a time and in batches). A simulator failure
+    ends its trial as a failure with the reason; a policy exception raises PolicyError (module
+    doc). `on_finished(index, log)` is called as each trial ends (progress bars); `on_step`
     (see StepHook) after each trial's reset and executed steps (videos).
     """
     if not envs:
@@ -202,8 +232,8 @@ def run_episodes(
         for trial in running:
             try:
                 history, obs = trial.history(), observe(trial.env, policy)
-            except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
-                trial.fail(err)
+            except Exception as err:  # noqa: BLE001 - reading or rendering the env: a simulator failure
+                trial.fail(f"simulator: {failure_text(err)}")
                 continue
             histories.append(history)
             observations.append(obs)
@@ -211,15 +241,10 @@ def run_episodes(
         if ready:
             try:
                 chunks = policy.predict_chunks(observations, histories, [trial.memory for trial in ready])
-            except Exception as err:  # noqa: BLE001 - fails the trials of this call, not the job
-                for trial in ready:
-                    trial.fail(err)
-            else:
-                for trial, (actions, routing) in zip(ready, chunks, strict=True):
-                    try:
-                        trial.execute(actions, routing, execute, max_steps)
-                    except Exception as err:  # noqa: BLE001 - any simulator failure is a failed episode
-                        trial.fail(err)
+            except Exception as err:
+                raise policy_error(err, ready) from err
+            for trial, (actions, routing) in zip(ready, chunks, strict=True):
+                trial.execute(actions, routing, execute, max_steps)
         for slot, trial in enumerate(slots):
             if trial is not None and not trial.running(max_steps):
                 finish(trial)
@@ -315,12 +340,17 @@ def evaluate(
     envs = make_eval_envs(task_id, min(batch, trials), policy, randomization)
     max_steps = max_steps or spec.env_cls.default_horizon
     env_seeds = [eval_seed_start + seed * trials + trial for trial in range(trials)]
-    with tqdm(total=trials, desc=f"eval {task_id} seed {seed}", disable=not show_progress) as bar:
+    bar = tqdm(total=trials, desc=f"eval {task_id} seed {seed}", disable=not show_progress)
+    try:
         logs = run_episodes(
-            envs, policy, env_seeds, execute, max_steps, action_noise, on_finished=lambda *_: bar.update(1)
+            envs, policy, env_seeds, execute, max_steps, action_noise, lambda *_: bar.update(1)
         )
-    for env in envs:
-        env.close()
+    except PolicyError as err:
+        raise PolicyError(f"eval {task_id} seed {seed}: {err}") from err.__cause__
+    finally:
+        bar.close()
+        for env in envs:
+            env.close()
     episodes, chunks = [], []
     for trial, (env_seed, log) in enumerate(zip(env_seeds, logs, strict=True)):
         keys = {"task": task_id, "seed": seed, "trial": trial, "env_seed": env_seed}
@@ -337,8 +367,8 @@ def evaluate(
     return pd.DataFrame(episodes), pd.DataFrame(chunks)
 
 
-def write_parquet(frame: pd.DataFrame, out: Path) -> None:
-    with atomic_file(out, overwrite=True) as tmp:
+def write_parquet(frame: pd.DataFrame, out: Path, overwrite: bool = True) -> None:
+    with atomic_file(out, overwrite=overwrite) as tmp:
         pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
 
 
@@ -389,8 +419,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="trials run in lockstep, one policy call per re-plan for all of them (default: all trials)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    add_device_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
     parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace existing --out / --routing-out files"
+    )
 
 
 def run(args: argparse.Namespace) -> None:
@@ -401,7 +435,18 @@ def run(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     if not args.policy.is_file():
         raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
-    policy = load_policy(args.policy, force_experts=args.force_experts)
+    for out in (args.out, args.routing_out):
+        if out.exists() and not args.overwrite:
+            raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    policy = load_policy(
+        args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
+    )
+    if args.action_noise == 0 and not args.force_experts and args.method != policy.method.name:
+        raise ValueError(
+            f"--method {args.method}: {args.policy} is a {policy.method.name} checkpoint, whose rows "
+            f"would be written as {args.method}; only a variant (--action-noise, --force-experts) "
+            "takes another name"
+        )
     thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
     episodes, chunks = evaluate(
         policy,
@@ -420,8 +465,8 @@ def run(args: argparse.Namespace) -> None:
     episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))
     if len(chunks):
         chunks.insert(0, "method", args.method)
-    write_parquet(chunks, args.routing_out)
-    write_parquet(episodes, args.out)
+    write_parquet(chunks, args.routing_out, args.overwrite)
+    write_parquet(episodes, args.out, args.overwrite)
     failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
     print(
         json.dumps({"task": args.task, "seed": args.seed, "success_rate": float(episodes["success"].mean())})

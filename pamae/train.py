@@ -21,6 +21,21 @@ and flow times (a generator seeded per step) are all functions of --seed and the
 resumed run reaches the same weights as an uninterrupted one. Fine-tuning reads the frozen
 backbone's context from per-store cache files (default: PRETRAIN_OUT/context_cache/, written
 at the end of pretraining; a missing file is computed and written once).
+
+Devices and processes (docs/gpu.md): `--device auto|cpu|cuda` (auto = cuda when present) and
+`--precision auto|fp32|bf16` (bf16 autocast of the training forward passes; auto = bf16 on
+cuda); data, generators and checkpoints stay on the CPU, so the CPU path is bitwise unchanged.
+Under torchrun (`torchrun --nproc-per-node N -m pamae train ...`) the N processes split every
+batch (pamae.distributed); rank 0 writes everything. `--until STEP` stops with a checkpoint
+(a time-limited cluster job), to be continued with --resume.
+
+Same run or not: every checkpoint records the run's settings (stage, method, seed, sizes, the
+stage's train block, content hashes of the demos, labels, init checkpoint and of the training
+code); a resume whose settings differ is refused, naming the keys. `--work-dir W` (what the
+workflow passes) trains in W and moves W to OUT only when the run is complete, so OUT is never
+half-written, and a W left by a killed run is resumed if its settings match, else started over.
+`--overwrite` of an existing OUT (only a directory pamae train wrote) works the same way, in the
+sibling .OUT.partial: OUT stays as it was until the new run is complete.
 """
 
 from __future__ import annotations
@@ -28,7 +43,10 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import hashlib
+import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -40,12 +58,22 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from pamae.code_inputs import code_inputs
 from pamae.config import DEFAULT_CONFIG, load_config
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, store_fingerprint
-from pamae.data.store import atomic_file
+from pamae.data.store import atomic_file, check_replaceable
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pamae.models.config import BACKBONES, MethodConfig, ModelConfig
+from pamae.device import (
+    add_device_arguments,
+    autocast,
+    describe,
+    resolve_device,
+    resolve_precision,
+    to_device,
+)
+from pamae.distributed import World, init_world, shutdown
+from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint, save_checkpoint
+from pamae.models.config import ACTION_DIM, BACKBONES, MethodConfig, ModelConfig
 from pamae.models.context import (
     ContextCache,
     LiveContext,
@@ -57,7 +85,7 @@ from pamae.models.context import (
     save_cache,
 )
 from pamae.models.normalize import Normalizer
-from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.objective import draw_noise, finetune_loss, pretrain_loss
 from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
 from pamae.validation import ValidationSet, frame_losses, frame_table, summary_rows
@@ -96,7 +124,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    parser.add_argument("--overwrite", action="store_true", help="delete an existing OUT first")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing OUT (with --work-dir: once the run is done)",
+    )
+    parser.add_argument(
+        "--work-dir",
+        type=Path,
+        default=None,
+        help="train here, move to OUT when complete; a killed run left here is resumed if its settings match",
+    )
+    parser.add_argument(
+        "--until",
+        type=int,
+        default=None,
+        metavar="STEP",
+        help="stop after STEP steps with a checkpoint, no model.pt (continue with --resume)",
+    )
+    add_device_arguments(parser)
 
 
 # ----- deterministic streams ---------------------------------------------------------------
@@ -194,6 +240,114 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
     return config, scale, method, train
 
 
+def file_digest(path: Path) -> str:
+    with Path(path).open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()[:16]
+
+
+@functools.cache
+def code_digest() -> str:
+    """Hash of the sources `pamae train` runs: a resume must not mix two versions of the code."""
+    digest = hashlib.sha256()
+    for path in code_inputs("pamae.train"):
+        digest.update(Path(path).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def run_settings(
+    args: argparse.Namespace, scale: str, method: MethodConfig, cfg: ModelConfig, train: dict
+) -> dict:
+    """What makes two invocations the same run (the device and process count do not)."""
+    return {
+        "stage": args.stage,
+        "method": method.to_dict(),
+        "seed": args.seed,
+        "scale": scale,
+        "model": cfg.to_dict(),
+        "train": {k: v for k, v in train.items() if k not in ("pretrain", "finetune")},
+        "demos": [store_fingerprint(root) for root in args.demos],
+        "labels": [file_digest(path) for path in args.labels or []],
+        "init": file_digest(args.init) if args.init else "",
+        "live_context": bool(args.live_context),
+        "code": code_digest(),
+    }
+
+
+def flat(settings: dict, prefix: str = "") -> dict:
+    """Nested settings as dotted keys (`train.lr`), for naming what differs."""
+    out = {}
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            out.update(flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = json.dumps(value, sort_keys=True, default=str)
+    return out
+
+
+def changed_settings(recorded: dict | None, current: dict) -> list[str]:
+    """Dotted keys whose values differ between a checkpoint's settings and this run's."""
+    if recorded is None:
+        return ["<no settings recorded: written by an older pamae>"]
+    a, b = flat(recorded), flat(current)
+    return [key for key in sorted(set(a) | set(b)) if a.get(key) != b.get(key)]
+
+
+def resume_point(out: Path) -> Path | None:
+    """The checkpoint a --resume of OUT starts from: model.pt (complete), last.pt or none."""
+    for name in ("model.pt", "last.pt"):
+        if (out / name).exists():
+            return out / name
+    return None
+
+
+def is_training_run(path: Path) -> bool:
+    """A directory `pamae train` wrote (what --overwrite may replace)."""
+    return any((Path(path) / name).exists() for name in ("last.pt", "model.pt", "losses.csv"))
+
+
+def work_dir_of(args: argparse.Namespace) -> Path | None:
+    """Where the run is written before it is moved to OUT: --work-dir, or for an --overwrite of
+    an existing OUT a sibling, so OUT stays as it is until the new run is complete."""
+    if args.work_dir is not None:
+        if args.work_dir.resolve() == args.out.resolve():
+            raise ValueError(f"--work-dir {args.work_dir} is --out itself; give a separate directory")
+        return args.work_dir
+    if args.overwrite and not args.resume and args.out.exists():
+        return args.out.parent / f".{args.out.name}.partial"
+    return None
+
+
+def prepare_work_dir(args: argparse.Namespace, work: Path, settings: dict) -> Path | None:
+    """Refuse an existing OUT unless --overwrite/--resume; resume the work dir's last.pt when
+    its settings match this run's, else start it over. Returns the checkpoint."""
+    out = args.out
+    if args.resume and (out / "model.pt").exists():
+        print(f"{out}/model.pt exists: the run is complete, nothing to resume", file=sys.stderr)
+        return out / "model.pt"
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} already exists; pass --resume to keep it or --overwrite to replace it")
+    if (work / "last.pt").exists():
+        changed = changed_settings(load_checkpoint(work / "last.pt").get("settings"), settings)
+        if not changed:
+            return work / "last.pt"
+        print(
+            f"{work}: not resumed, its settings differ in {', '.join(changed)}; starting over",
+            file=sys.stderr,
+        )
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    return None
+
+
+def finish_work_dir(work: Path, out: Path) -> None:
+    """Move the complete run from the work dir to OUT (replacing an OUT that --overwrite allowed)."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(work, out)
+
+
 def prepare_out(args: argparse.Namespace) -> Path | None:
     """Refuse an existing OUT unless --resume/--overwrite; returns the checkpoint to resume from."""
     out = args.out
@@ -201,13 +355,10 @@ def prepare_out(args: argparse.Namespace) -> Path | None:
         if args.resume:
             if (out / "model.pt").exists():
                 print(f"{out}/model.pt exists: the run is complete, nothing to resume", file=sys.stderr)
-                return out / "model.pt"
-            return out / "last.pt" if (out / "last.pt").exists() else None
-        if not args.overwrite:
-            raise FileExistsError(
-                f"{out} already exists; pass --resume to continue it or --overwrite to replace it"
-            )
-        shutil.rmtree(out)
+            return resume_point(out)
+        raise FileExistsError(
+            f"{out} already exists; pass --resume to continue it or --overwrite to replace it"
+        )
     out.mkdir(parents=True)
     return None
 
@@ -292,7 +443,9 @@ class Setup:
     val_contexts: Callable | None = None  # h_t of the validation frames (live in pretraining)
 
 
-def setup_pretrain(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, holdout: int) -> Setup:
+def setup_pretrain(
+    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, holdout: int, device: torch.device
+) -> Setup:
     """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on the training
     episodes of these demos."""
     data = DemoData(args.demos, args.labels, load_images=True)
@@ -302,7 +455,7 @@ def setup_pretrain(args: argparse.Namespace, method: MethodConfig, cfg: ModelCon
     normalizer = Normalizer.fit(
         NORMALIZATION[method.backbone], data.state[train_frames].numpy(), data.action[train_frames].numpy()
     )
-    model = VLA(method, cfg, len(tokenizer))
+    model = VLA(method, cfg, len(tokenizer)).to(device)
     t95 = data.t95(~held)
     dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
@@ -316,6 +469,7 @@ def check_init(
     args: argparse.Namespace, init: dict, method: MethodConfig, cfg: ModelConfig, scale: str
 ) -> None:
     where = f"--init {args.init}"
+    check_finished(init, where)
     if init.get("stage") != "pretrain":
         raise CheckpointError(f"{where}: expected a pretraining checkpoint, got stage {init.get('stage')!r}")
     if init["method"]["backbone"] != method.backbone:
@@ -328,7 +482,13 @@ def check_init(
 
 
 def setup_finetune(
-    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, init: dict, train: dict, holdout: int
+    args: argparse.Namespace,
+    method: MethodConfig,
+    cfg: ModelConfig,
+    init: dict,
+    train: dict,
+    holdout: int,
+    device: torch.device,
 ) -> Setup:
     """The pretrained VLA with its action module replaced by the method's, backbone frozen;
     vocabulary and normalizer come from pretraining, T95 from these demos' training episodes.
@@ -349,6 +509,7 @@ def setup_finetune(
             torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)),
         )
     model.freeze_backbone()
+    model.to(device)  # the context cache below is computed on the device
     files = None
     if not args.live_context:
         cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
@@ -374,16 +535,15 @@ def setup_finetune(
     return setup
 
 
-def restore(
-    path: Path, args: argparse.Namespace, scale: str, method: MethodConfig, setup: Setup, optimizer
-) -> int:
+def restore(path: Path, settings: dict, setup: Setup, optimizer) -> int:
     """Load model, optimizer and RNG from a checkpoint of this same run; returns its step."""
     state = load_checkpoint(path)
-    expected = {"stage": args.stage, "seed": args.seed, "scale": scale, "name": method.name}
-    found = {"stage": state.get("stage"), "seed": state.get("seed"), "scale": state.get("scale")}
-    found["name"] = state["method"]["name"]
-    if found != expected:
-        raise CheckpointError(f"{path} belongs to another run: {found}, this run is {expected}")
+    changed = changed_settings(state.get("settings"), settings)
+    if changed:
+        raise CheckpointError(
+            f"{path} belongs to another run: its settings differ in {', '.join(changed)}; "
+            "pass --overwrite to start over"
+        )
     setup.model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])
     torch.set_rng_state(state["rng"]["torch"])
@@ -393,39 +553,120 @@ def restore(
 # ----- the run -----------------------------------------------------------------------------
 
 
+class StageLoss(torch.nn.Module):
+    """The stage's loss as a module's forward, so DistributedDataParallel can wrap it (its
+    gradient hooks are armed by the forward call); without torchrun it is called directly.
+
+    Under torchrun, L_fm's gradient is reweighted by this slice's share of the batch's valid
+    chunk steps (a masked mean is not the mean of the slices' masked means), so the averaged
+    gradient of L_fm is the whole batch's (and the logged L_fm, a mean over the processes, too)."""
+
+    def __init__(self, model: VLA, setup: Setup, finetuning: bool, world: World):
+        super().__init__()
+        self.model, self.setup, self.finetuning, self.world = model, setup, finetuning, world
+
+    def forward(self, batch: dict, noise: torch.Tensor, tau: torch.Tensor, weights: dict):
+        if not self.finetuning:
+            loss, terms = pretrain_loss(self.model, batch, self.setup.normalizer, noise, tau)
+            mask = batch["action_mask"]
+        else:
+            loss, terms = finetune_loss(
+                self.model, batch, self.setup.contexts, self.setup.normalizer, weights, noise, tau
+            )
+            mask = torch.cat([batch["prev"]["action_mask"], batch["cur"]["action_mask"]])
+        if self.world.distributed:
+            share = self.world.share(mask.sum().float().clamp_min(1.0))
+            loss = loss + (share - 1.0) * terms["fm"]
+            terms = {**terms, "fm": share * terms["fm"]}  # its mean over the processes: the batch's L_fm
+        return loss, terms
+
+
+def distribute(loss_fn: StageLoss, world: World, device: torch.device) -> torch.nn.Module:
+    if not world.distributed:
+        return loss_fn
+    # sparse experts leave the unselected ones without gradient: find_unused_parameters
+    return torch.nn.parallel.DistributedDataParallel(
+        loss_fn,
+        device_ids=[device.index] if device.type == "cuda" else None,
+        find_unused_parameters=True,
+        broadcast_buffers=False,
+    )
+
+
 def run(args: argparse.Namespace) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     config, scale, method, train = resolve(args)
+    if args.until is not None and args.until < 1:
+        raise ValueError(f"--until must be >= 1, got {args.until}")
+    device = resolve_device(args.device)
+    world = init_world(device)
+    try:
+        if world.distributed and device.type == "cuda":
+            device = torch.device("cuda", world.local_rank)
+        train_run(
+            args, config, scale, method, train, device, resolve_precision(args.precision, device), world
+        )
+    finally:
+        shutdown(world)
+
+
+def train_run(
+    args: argparse.Namespace,
+    config: dict,
+    scale: str,
+    method: MethodConfig,
+    train: dict,
+    device: torch.device,
+    dtype: torch.dtype | None,
+    world: World,
+) -> None:
     cfg = ModelConfig.from_config(config, scale)
     init = load_checkpoint(args.init) if args.stage == "finetune" else None
     if init is not None:
         check_init(args, init, method, cfg, scale)
-    resume_from = prepare_out(args)
-    if resume_from is not None and resume_from.name == "model.pt":
-        return
-    torch.manual_seed(args.seed)
-    holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
-    if init is None:
-        setup = setup_pretrain(args, method, cfg, holdout)
-    else:
-        setup = setup_finetune(args, method, cfg, init, train, holdout)
+    settings = run_settings(args, scale, method, cfg, train)
+    if args.overwrite and args.out.exists():
+        check_replaceable(args.out, is_training_run, "a training run")
+    work_dir = work_dir_of(args)
+    work = work_dir or args.out  # where this run writes; moved to OUT at the end
+    with world.main_first():  # rank 0 prepares OUT (and writes context caches) before the others read
+        if world.main:
+            resume_from = prepare_out(args) if work_dir is None else prepare_work_dir(args, work, settings)
+        else:
+            resume_from = resume_point(work) if args.resume or work_dir else None
+        if resume_from is not None and resume_from.name == "model.pt":
+            return
+        torch.manual_seed(args.seed)
+        holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
+        if init is None:
+            setup = setup_pretrain(args, method, cfg, holdout, device)
+        else:
+            setup = setup_finetune(args, method, cfg, init, train, holdout, device)
     model = setup.model
+    if isinstance(setup.contexts, ContextCache):
+        setup.contexts = setup.contexts.on(device)
+    if isinstance(setup.val_contexts, ContextCache):
+        setup.val_contexts = setup.val_contexts.on(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
     groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
     optimizer = torch.optim.AdamW(groups, weight_decay=train["weight_decay"])
     total, batch_size = int(train["steps"]), int(train["batch_size"])
-    start = 0 if resume_from is None else restore(resume_from, args, scale, method, setup, optimizer)
-    if start:
-        print(f"resuming {args.out} at step {start}/{total}", file=sys.stderr)
-    run_args = {k: plain(v) for k, v in vars(args).items() if not callable(v)}
-    (args.out / "config.yaml").write_text(
-        yaml.safe_dump({"args": run_args, "config": config}, sort_keys=False)
-    )
+    stop = total if args.until is None else min(args.until, total)
+    rows = world.rows(batch_size)
+    start = 0 if resume_from is None else restore(resume_from, settings, setup, optimizer)
+    if world.main:
+        print(f"{describe(device, dtype)}, {world.size} process(es)", file=sys.stderr)
+        if start:
+            print(f"resuming {work} at step {start}/{total}", file=sys.stderr)
+        run_args = {k: plain(v) for k, v in vars(args).items() if not callable(v)}
+        (work / "config.yaml").write_text(
+            yaml.safe_dump({"args": run_args, "config": config}, sort_keys=False)
+        )
 
     def payload(step: int) -> dict:
         return {
-            "model": model.state_dict(),
+            "model": {key: value.cpu() for key, value in model.state_dict().items()},
             "optimizer": optimizer.state_dict(),
             "step": step,
             "total_steps": total,
@@ -443,10 +684,11 @@ def run(args: argparse.Namespace) -> None:
             "demos": plain(args.demos),
             "labels": plain(args.labels or []),
             "init": str(args.init or ""),
+            "settings": settings,
         }
 
-    log = LossLog(args.out / "losses.csv", start)
-    val_log = ValidationLog(args.out / "validation.csv", start)
+    log = LossLog(work / "losses.csv", start) if world.main else None
+    val_log = ValidationLog(work / "validation.csv", start) if world.main else None
 
     def score():
         """val_fm of every held-out frame, as a table (None without held-out episodes)."""
@@ -456,8 +698,8 @@ def run(args: argparse.Namespace) -> None:
         return frame_table(setup.dataset, setup.validation, losses)
 
     def validate(step: int):
-        """Score the held-out frames and log their per-task means at `step`."""
-        table = score()
+        """Score the held-out frames and log their per-task means at `step` (rank 0 only)."""
+        table = score() if world.main else None
         if table is not None:
             val_log.add(step, table)
         return table
@@ -465,61 +707,80 @@ def run(args: argparse.Namespace) -> None:
     if start == 0:
         validate(0)
     model.train()
-    last_good, t0 = start, time.time()
+    engine = distribute(StageLoss(model, setup, init is not None, world), world, device)
+    last_good, t0, final_table = start, time.time(), None
     bar = tqdm(
-        range(start, total), initial=start, total=total, desc=f"{args.stage} {method.name}", mininterval=2.0
+        range(start, stop),
+        initial=start,
+        total=total,
+        desc=f"{args.stage} {method.name}",
+        mininterval=2.0,
+        disable=not world.main,
     )
     for step in bar:
         factor = learning_rate(step, total, 1.0, int(train["warmup_steps"]))
         for group in optimizer.param_groups:
             group["lr"] = group["base_lr"] * factor
         lr = train["lr"] * factor
-        batch = setup.dataset.__getitems__(
-            batch_indices(args.seed, step, len(setup.dataset), batch_size).tolist()
+        # the global batch and its noise, the same in every process; this process takes `rows`
+        index = batch_indices(args.seed, step, len(setup.dataset), batch_size)[rows]
+        noise, tau = draw_noise(
+            batch_size,
+            cfg.horizon,
+            ACTION_DIM,
+            torch.Generator().manual_seed(stream_seed(args.seed, 2, step)),
         )
-        generator = torch.Generator().manual_seed(stream_seed(args.seed, 2, step))
-        if init is None:
-            weights = {}
-            loss, terms = pretrain_loss(model, batch, setup.normalizer, generator)
-        else:
-            weights = loss_weights(method, step, total)
-            loss, terms = finetune_loss(model, batch, setup.contexts, setup.normalizer, weights, generator)
+        batch = to_device(setup.dataset.__getitems__(index.tolist()), device)
+        weights = {} if init is None else loss_weights(method, step, total)
+        with autocast(device, dtype):
+            loss, terms = engine(batch, noise[rows].to(device), tau[rows].to(device), weights)
         if not torch.isfinite(loss):
-            log.add(step, lr, loss.item(), terms, weights)
-            log.flush()
+            if world.main:
+                log.add(step, lr, loss.item(), terms, weights)
+                log.flush()
             values = ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
             raise FloatingPointError(
-                f"{args.out}: non-finite loss at step {step} ({values}); training stopped. "
-                f"The last good checkpoint, {args.out / 'last.pt'} (step {last_good}), is untouched."
+                f"{work}: non-finite loss at step {step} ({values}); training stopped. "
+                f"The last good checkpoint, {work / 'last.pt'} (step {last_good}), is untouched."
             )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, train["grad_clip"])
         optimizer.step()
         if step % train["log_every"] == 0 or step + 1 == total:
-            log.add(step, lr, loss.item(), terms, weights)
-            bar.set_postfix(loss=f"{loss.item():.4f}", refresh=False)
-        if (step + 1) % train["checkpoint_every"] == 0 or step + 1 == total:
+            logged = world.mean(torch.stack([loss.detach(), *(v.detach() for v in terms.values())]))
+            if world.main:
+                log.add(step, lr, logged[0].item(), dict(zip(terms, logged[1:], strict=True)), weights)
+                bar.set_postfix(loss=f"{logged[0].item():.4f}", refresh=False)
+        regular = (step + 1) % train["checkpoint_every"] == 0 or step + 1 == total
+        if (regular or step + 1 == stop) and world.main:
             # fine-tuning validates at every checkpoint (cached context: about a second);
             # pretraining, whose validation runs the backbone on the images, at the end only
-            if init is not None or step + 1 == total:
+            if regular and (init is not None or step + 1 == total):
                 final_table = validate(step + 1)
             log.flush()
             val_log.flush()
-            save_checkpoint(args.out / "last.pt", payload(step + 1))
+            save_checkpoint(work / "last.pt", payload(step + 1))
             last_good = step + 1
     bar.close()
-    frames = (total - start) * batch_size * (1 if init is None else 2)
+    if not world.main:
+        return
+    frames = (stop - start) * batch_size * (1 if init is None else 2)
     print(f"{args.stage} {method.name}: {frames / max(time.time() - t0, 1e-9):.1f} frames/s", file=sys.stderr)
+    if stop < total:
+        print(f"stopped at step {stop}/{total} (--until); continue with --resume", file=sys.stderr)
+        return
     final = payload(total)
     if setup.validation is not None:
         if start == total:  # resumed a finished run: score the final model once more
             final_table = score()
-        with atomic_file(args.out / "validation_frames.parquet", overwrite=True) as tmp:
+        with atomic_file(work / "validation_frames.parquet", overwrite=True) as tmp:
             final_table.to_parquet(tmp, index=False)
     if init is None:
-        write_pretrain_cache(setup, args.out / "context_cache")
-    save_checkpoint(args.out / "model.pt", final)
+        write_pretrain_cache(setup, work / "context_cache")
+    save_checkpoint(work / "model.pt", final)
+    if work_dir is not None:
+        finish_work_dir(work, args.out)
 
 
 def write_pretrain_cache(setup: Setup, cache_dir: Path) -> None:

@@ -23,6 +23,7 @@ import pandas as pd
 import torch
 
 from pamae.data.dataset import FrameDataset
+from pamae.device import to_device
 from pamae.models.config import ACTION_DIM
 from pamae.models.flow import interpolate, sample_tau, target_velocity
 from pamae.models.normalize import Normalizer
@@ -72,24 +73,26 @@ def frame_losses(
     normalizer: Normalizer,
     batch_size: int = 512,
 ) -> torch.Tensor:
-    """val_fm of every validation frame (N,), the model in eval mode (restored afterwards)."""
+    """val_fm of every validation frame (N,), the model in eval mode (restored afterwards), in
+    fp32 on the model's device; `contexts` serves h_t on that device."""
     was_training = model.training
     model.eval()
-    scale = action_scale(normalizer)
+    device = next(model.parameters()).device
+    scale = action_scale(normalizer).to(device)
     out = torch.empty(len(vset))
     try:
         for first in range(0, len(vset), batch_size):
             rows = slice(first, first + batch_size)
-            frames = dataset.frames(vset.index[rows], images=False)
+            frames = to_device(dataset.frames(vset.index[rows], images=False), device)
             state = normalizer.normalize("state", frames["state"])
             chunk = normalizer.normalize("action", frames["actions"])
             context, mask = contexts(vset.index[rows])
             cond = model.condition(context, mask, state, frames["phi"])
-            noise, tau = vset.noise[rows], vset.tau[rows]
+            noise, tau = vset.noise[rows].to(device), vset.tau[rows].to(device)
             velocity = model.action(interpolate(chunk, noise, tau), tau, cond).velocity
             error = (scale * (velocity - target_velocity(chunk, noise))).pow(2).mean(-1)  # (B, H)
             valid = frames["action_mask"].float()
-            out[rows] = (error * valid).sum(-1) / valid.sum(-1).clamp_min(1.0)
+            out[rows] = ((error * valid).sum(-1) / valid.sum(-1).clamp_min(1.0)).cpu()
     finally:
         model.train(was_training)
     return out

@@ -9,12 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 import yaml
 from PIL import Image
 
 from pamae.config import DEFAULT_CONFIG
+from pamae.data.labels import write_labels
 from pamae.data.store import write_store
 from pamae.models.config import STATE_DIM, ModelConfig
 
@@ -97,9 +96,7 @@ def make_store(
     store = Path(root) / "demos"
     write_store(store, {"fps": 20, "env_args": {}}, pd.DataFrame(rows), pd.concat(frames, ignore_index=True))
     label_file = Path(root) / "labels.parquet"
-    pq.write_table(
-        pa.Table.from_pandas(pd.concat(labels, ignore_index=True), preserve_index=False), label_file
-    )
+    write_labels(pd.concat(labels, ignore_index=True), label_file, store)  # with the store's fingerprint
     return store, label_file
 
 

@@ -10,6 +10,7 @@ from _policy_data import make_stores
 from PIL import Image
 
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
+from pamae.data.labels import write_labels
 from pamae.data.store import read_store, write_store
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.phase import episode_phi
@@ -73,8 +74,8 @@ def test_label_errors_name_the_file(stores, tmp_path):
     with pytest.raises(ValueError, match="one per store"):
         DemoData(demos, labels[:1])
     broken = tmp_path / "labels.parquet"
-    pd.read_parquet(labels[0]).iloc[:-1].to_parquet(broken)
-    with pytest.raises(ValueError, match=str(broken)):
+    write_labels(pd.read_parquet(labels[0]).iloc[:-1], broken, demos[0])
+    with pytest.raises(ValueError, match=f"{broken}: no phase label for 1 frames"):
         DemoData(demos[:1], [broken])
     with pytest.raises(FileNotFoundError, match="missing.parquet"):
         DemoData(demos[:1], [tmp_path / "missing.parquet"])

@@ -10,7 +10,7 @@ from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.eval
 from pamae.controls import NOISE_STREAM
-from pamae.eval import add_arguments, chunk_rows, evaluate, run, run_episode
+from pamae.eval import PolicyError, add_arguments, chunk_rows, evaluate, run, run_episode
 from pamae.models.config import STATE_DIM
 from pamae.models.policy import load_policy
 from pamae.tasks import get_task, make_env
@@ -78,9 +78,11 @@ class RandomPolicy(ZeroPolicy):
 
 
 class CrashingPolicy(ZeroPolicy):
+    """A policy bug: its predict call raises at step 8."""
+
     def chunk(self, memory, obs, history):
         if history["t"] >= 8:
-            raise RuntimeError("simulated solver blow-up")
+            raise RuntimeError("simulated policy bug")
         return super().chunk(memory, obs, history)
 
 
@@ -127,11 +129,15 @@ def test_trial_states_are_paired_and_disjoint_from_demo_seeds():
     assert a["env_seed"].tolist() == b["env_seed"].tolist() == [1_000_000, 1_000_001]
 
 
-def test_simulator_failure_is_a_failed_episode_with_its_reason():
-    episodes, _ = evaluate(CrashingPolicy(), TASK, 0, 2, 700, 4, THRESHOLDS, show_progress=False)
-    assert not episodes["success"].any()
-    assert episodes["failure"].str.contains("RuntimeError: simulated solver blow-up").all()
-    assert (episodes["steps"] == 8).all()
+def test_a_policy_exception_stops_the_job_naming_task_and_trials():
+    """Our code raising is a bug, not a failed episode (simulator failures: test_physics_faults)."""
+    with pytest.raises(PolicyError) as raised:
+        evaluate(CrashingPolicy(), TASK, 0, 2, 700, 4, THRESHOLDS, show_progress=False, max_steps=12)
+    assert str(raised.value) == (
+        f"eval {TASK} seed 0: policy raised on trial 0 (env seed 700, step 8), "
+        "trial 1 (env seed 701, step 8): RuntimeError: simulated policy bug"
+    )
+    assert isinstance(raised.value.__cause__, RuntimeError)  # the policy's own traceback follows
 
 
 def test_bad_arguments_are_named():
@@ -259,7 +265,9 @@ def test_eval_command_records_noise_and_forced_experts(tmp_path, monkeypatch, fo
     )
     args.max_steps = 4
     run(args)
-    assert loaded == [{"force_experts": None if forced is None else [2, 3, 0]}]
+    assert loaded == [
+        {"force_experts": None if forced is None else [2, 3, 0], "device": "auto", "precision": "auto"}
+    ]
     episodes = pd.read_parquet(args.out)
     assert episodes["method"].tolist() == ["pi0_noisy"] and episodes["action_noise"].tolist() == [0.3]
     assert episodes["forced_experts"].tolist() == [forced or ""]
@@ -320,7 +328,8 @@ def test_a_failing_trial_does_not_stop_its_batch():
         BadActionForOneTrial(), TASK, 0, 3, 900, 4, THRESHOLDS, show_progress=False, max_steps=8
     )
     failed = episodes.set_index("env_seed")["failure"]
-    assert "expected a 7-D action, got 6" in failed[901] and (failed.drop(901) == "").all()
+    assert failed[901].startswith("simulator: ValueError: ") and "expected a 7-D action, got 6" in failed[901]
+    assert (failed.drop(901) == "").all()
     assert episodes.set_index("env_seed").loc[[900, 902], "steps"].tolist() == [8, 8]
 
 

@@ -5,16 +5,17 @@ import csv
 import numpy as np
 import pytest
 import torch
+import yaml
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.data.dataset as dataset_module
 import pamae.train as train
 from pamae.config import load_config
 from pamae.data.dataset import DemoData, PairDataset
-from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
+from pamae.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 from pamae.models.config import STATE_DIM, MethodConfig
 from pamae.models.context import ContextCache, LiveContext, compute_contexts
-from pamae.models.objective import finetune_loss, pretrain_loss
+from pamae.models.objective import draw_noise, finetune_loss, pretrain_loss
 from pamae.models.policy import load_policy
 from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA, load_pretrained
@@ -112,6 +113,20 @@ def test_finetune_each_method_reads_the_pretrain_cache(world, method, monkeypatc
     assert (routing is not None) == method.startswith("pamae")
 
 
+def killed_after_first_checkpoint(monkeypatch, command) -> None:
+    """Run `command` with pamae.train dying (KeyboardInterrupt) right after its first checkpoint."""
+    real_save = train.save_checkpoint
+
+    def save_then_die(path, payload):
+        real_save(path, payload)
+        raise KeyboardInterrupt("killed after the first checkpoint")
+
+    monkeypatch.setattr(train, "save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        command()
+    monkeypatch.setattr(train, "save_checkpoint", real_save)
+
+
 @pytest.mark.parametrize("stage", ["pretrain", "finetune"])
 def test_resume_reaches_the_uninterrupted_weights(world, stage, monkeypatch):
     root = world["root"]
@@ -124,16 +139,7 @@ def test_resume_reaches_the_uninterrupted_weights(world, stage, monkeypatch):
             finetune(world, method, out, *extra)
 
     go(root / f"{stage}_full")
-    real_save = train.save_checkpoint
-
-    def save_then_die(path, payload):
-        real_save(path, payload)
-        raise KeyboardInterrupt("killed after the first checkpoint")
-
-    monkeypatch.setattr(train, "save_checkpoint", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        go(root / f"{stage}_killed")
-    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    killed_after_first_checkpoint(monkeypatch, lambda: go(root / f"{stage}_killed"))
     assert load_checkpoint(root / f"{stage}_killed" / "last.pt")["step"] == 3
     assert not (root / f"{stage}_killed" / "model.pt").exists()
     go(root / f"{stage}_killed", "--resume")
@@ -172,9 +178,14 @@ def test_existing_out_is_refused_unless_asked(world):
     run(world["config"], "pretrain", "pi0", out, world["demos"], None, None, "--resume")  # complete: no-op
     copy = world["root"] / "again"
     copy.mkdir()
-    (copy / "junk").write_text("x")
+    (copy / "notes.txt").write_text("x")
+    with pytest.raises(ValueError, match="refuses to replace .*again: it is not a training run"):
+        finetune(world, "pi0", copy, "--overwrite")
+    assert (copy / "notes.txt").read_text() == "x"  # nothing of the user's was touched
+    (copy / "losses.csv").write_text("step\n")  # now it looks like a run: replaced once done
     finetune(world, "pi0", copy, "--overwrite")
-    assert not (copy / "junk").exists() and (copy / "model.pt").exists()
+    assert not (copy / "notes.txt").exists() and (copy / "model.pt").exists()
+    assert not (world["root"] / ".again.partial").exists()
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(world, monkeypatch):
@@ -227,7 +238,7 @@ def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
         batch = ds.__getitems__(list(range(0, 40, 5)))
 
         def loss_fn(g):
-            return pretrain_loss(model, batch, normalizer, g)[0]
+            return pretrain_loss(model, batch, normalizer, *draw_noise(8, model.cfg.horizon, 7, g))[0]
     else:
         meth = MethodConfig.from_config(load_config(world["config"]), method)
         model = VLA(meth, model.cfg, len(tokenizer))
@@ -238,7 +249,8 @@ def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
         batch = ds.__getitems__(list(range(0, 40, 5)))
 
         def loss_fn(g):
-            return finetune_loss(model, batch, contexts, normalizer, loss_weights(meth, 50, 100), g)[0]
+            weights, noise = loss_weights(meth, 50, 100), draw_noise(8, model.cfg.horizon, 7, g)
+            return finetune_loss(model, batch, contexts, normalizer, weights, *noise)[0]
 
     model.train()
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=3e-3)
@@ -275,3 +287,49 @@ def test_cache_rows_are_those_of_plain_indexing():
     context, mask = cache(index)
     assert torch.equal(context, cache.context[index]) and torch.equal(mask, cache.mask[index])
     assert context.is_contiguous() and mask.dtype == torch.bool
+
+
+def changed_config(world, name, **pretrain):
+    """A copy of the test config whose smoke pretraining block is updated with `pretrain`."""
+    config = yaml.safe_load(world["config"].read_text())
+    config["scales"]["smoke"]["train"]["pretrain"].update(pretrain)
+    path = world["root"] / name
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def test_resume_refuses_a_run_with_other_settings_naming_them(world):
+    out = world["root"] / "until3"
+    run(world["config"], "pretrain", "pi0", out, world["demos"], None, None, "--until", "3")
+    assert load_checkpoint(out / "last.pt")["step"] == 3 and not (out / "model.pt").exists()
+    other = changed_config(world, "lr.yaml", lr=5e-4, batch_size=2)
+    with pytest.raises(CheckpointError, match=r"settings differ in train\.batch_size, train\.lr"):
+        run(other, "pretrain", "pi0", out, world["demos"], None, None, "--resume")
+    with pytest.raises(CheckpointError, match=r"settings differ in demos"):
+        run(world["config"], "pretrain", "pi0", out, world["demos"][::-1], None, None, "--resume")
+    run(world["config"], "pretrain", "pi0", out, world["demos"], None, None, "--resume")
+    assert_same_weights(weights(world["root"] / "pre0" / "model.pt"), weights(out / "model.pt"))
+
+
+def test_a_work_dir_run_resumes_after_a_kill_and_only_then_fills_out(world, monkeypatch, capsys):
+    root = world["root"]
+    out, work = root / "wd_out", root / "wd_work"
+
+    def pretrain(config, *extra):
+        run(config, "pretrain", "pi0", out, world["demos"], None, None, "--work-dir", str(work), *extra)
+
+    killed_after_first_checkpoint(monkeypatch, lambda: pretrain(world["config"]))
+    assert not out.exists() and load_checkpoint(work / "last.pt")["step"] == 3
+    pretrain(world["config"])
+    assert not work.exists() and (out / "context_cache").is_dir()
+    assert_same_weights(weights(root / "pre0" / "model.pt"), weights(out / "model.pt"))
+    assert (out / "losses.csv").read_text() == (root / "pre0" / "losses.csv").read_text()
+    # a killed run of other settings is started over, not resumed
+    killed_after_first_checkpoint(monkeypatch, lambda: pretrain(world["config"], "--overwrite"))
+    assert (out / "model.pt").exists()  # the finished run is untouched by the killed one
+    other = changed_config(world, "steps.yaml", steps=4)
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        pretrain(other)
+    pretrain(other, "--overwrite")
+    assert "settings differ in train.steps; starting over" in capsys.readouterr().err
+    assert load_checkpoint(out / "model.pt")["step"] == 4 and not work.exists()

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pamae.data.store import write_store
+from pamae.data.store import check_replaceable, is_store, write_store
 from pamae.sim import panda_osc_config
 from pamae.tasks import TASK_IDS, add_randomization_argument, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
@@ -97,12 +97,14 @@ def collect(
     spec = get_task(task_id)
     if episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {episodes}")
-    max_attempts = max_attempts or math.ceil(2 * episodes)
+    max_attempts = math.ceil(2 * episodes) if max_attempts is None else max_attempts
     if max_attempts < episodes:
         raise ValueError(f"--max-attempts ({max_attempts}) is smaller than --episodes ({episodes})")
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    if overwrite:
+        check_replaceable(out, is_store, "a demo store")  # before minutes of collection, not after
     env_kwargs = collection_env_kwargs(randomization)
     env = make_env(task_id, **env_kwargs, observations=False)  # the recorder reads the sim itself
     expert = spec.expert_cls(env)

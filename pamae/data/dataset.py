@@ -12,7 +12,8 @@ Per frame t (frame t holds the observation before action t):
     action_mask  (H,) False on those repeated steps,
     phi          [g_t, g_t - g_{t-1}, ||a_{t-1}[:6]||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0;
                  raw; why the arm-only norm: models/phase.py; standardized in models/vla.py),
-    phase        y_t from the label file (-1 when no labels were given),
+    phase        y_t from the label file (-1 when no labels were given; a label file made
+                 from another store is refused: labels.check_labels),
     progress     t / (T - 1); first_index / future_index: global index of frame 0 and of
                  frame min(t + H, T - 1) of the same episode, future_progress the latter's
                  progress (ProgressVLA's targets).
@@ -32,6 +33,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from pamae.data.labels import check_labels
 from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, image_bytes, read_store
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.phase import episode_phi, length_t95
@@ -84,11 +86,13 @@ def first_image_shape(root: Path) -> tuple[int, ...]:
     return (len(IMAGE_KEYS), *_png(image_bytes(batch.column(IMAGE_KEYS[0]))[0].as_py()).shape)
 
 
-def read_labels(path: Path, frames: pd.DataFrame) -> np.ndarray:
-    """Phase y per frame, aligned to `frames` on (episode_index, frame_index)."""
+def read_labels(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
+    """Phase y per frame, aligned to `frames` (of the store `demos`) on (episode_index,
+    frame_index); labels made from another store's demonstrations are refused (check_labels)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"phase label file {path} does not exist")
+    check_labels(path, demos)
     labels = pd.read_parquet(path, columns=["episode_index", "frame_index", "phase"])
     merged = frames[["episode_index", "frame_index"]].merge(
         labels, on=["episode_index", "frame_index"], how="left"
@@ -151,7 +155,9 @@ class DemoData:
             frames["global_episode"] = frames["episode_index"].map(local_ids)
             parts.append(frames)
             phases.append(
-                read_labels(label_files[k], frames) if label_files is not None else np.full(len(frames), -1)
+                read_labels(label_files[k], frames, Path(root))
+                if label_files is not None
+                else np.full(len(frames), -1)
             )
             self.sources.append(
                 DemoSource(

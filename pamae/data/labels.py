@@ -8,11 +8,16 @@
 Multi-grasp tasks (drawer, lid) restart the rule when the gripper re-opens (dg_t > delta_g)
 *and another grasp follows*, so each grasp segment gets its own 0-1-2; after the last grasp
 the paper's single-segment rule holds and the release and retreat stay in phase 2.
+
+A label file records, in its Parquet key-value metadata, the store it was made from and that
+store's `demos_fingerprint` (a hash of the labeler's inputs, shared by the store and its
+rendered copy); `check_labels` refuses labels of another store, or written without it.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +25,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.data.store import atomic_file, read_store
+from pamae.data.store import DATA_FILE, atomic_file, read_info, read_store
 
 PHASES = (0, 1, 2)
+# the frame columns the labeler reads (with the store's task id, what demos_fingerprint hashes)
+LABELED_COLUMNS = ("episode_index", "frame_index", "observation.gripper", "observation.eef_pos")
+FINGERPRINT_KEY = b"pamae.demos_fingerprint"
+DEMOS_KEY = b"pamae.demos"
 
 
 def phase_labels(
@@ -85,10 +94,56 @@ def expert_agreement(labels: pd.DataFrame, stage_phases: tuple[int, ...]) -> flo
     return float(np.mean(expected == labels["phase"].to_numpy()))
 
 
-def write_labels(labels: pd.DataFrame, out: Path, overwrite: bool = False) -> None:
-    """Write the label table atomically (a temporary file renamed into place)."""
+def demos_fingerprint(root: Path) -> str:
+    """Hash of what a store's labels are computed from: its task id and its frames' episode and
+    frame index, g_t and p_t, in file order. `pamae render` copies these unchanged, so a store
+    and its rendered copy share it (their store_fingerprint differs: info.json changes)."""
+    root = Path(root)
+    info = read_info(root)
+    table = pq.read_table(root / DATA_FILE, columns=list(LABELED_COLUMNS))
+    digest = hashlib.sha256(str(info.get("task", "")).encode())
+    for key in LABELED_COLUMNS:
+        column = table.column(key).combine_chunks()
+        if pa.types.is_fixed_size_list(column.type) or pa.types.is_list(column.type):
+            column = column.flatten()
+        values = np.ascontiguousarray(column.to_numpy(zero_copy_only=False))
+        digest.update(f"{key}:{values.dtype.str}:{len(values)};".encode())
+        digest.update(values.tobytes())
+    return digest.hexdigest()[:16]
+
+
+def write_labels(labels: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False) -> None:
+    """Write the label table of the store `demos` atomically (a temporary file renamed into
+    place), with the store's path and demos_fingerprint in the file's key-value metadata."""
+    table = pa.Table.from_pandas(labels, preserve_index=False)
+    metadata = {
+        **(table.schema.metadata or {}),
+        FINGERPRINT_KEY: demos_fingerprint(demos).encode(),
+        DEMOS_KEY: str(demos).encode(),
+    }
     with atomic_file(out, overwrite=overwrite) as tmp:
-        pq.write_table(pa.Table.from_pandas(labels, preserve_index=False), tmp)
+        pq.write_table(table.replace_schema_metadata(metadata), tmp)
+
+
+def check_labels(path: Path, demos: Path) -> None:
+    """Refuse the label file `path` for the store `demos` unless it was made from that store's
+    demonstrations (equal demos_fingerprint); labels written without one are refused too."""
+    path, demos = Path(path), Path(demos)
+    metadata = pq.read_schema(path).metadata or {}
+    if FINGERPRINT_KEY not in metadata:
+        raise ValueError(
+            f"{path} records no store fingerprint (written before labels carried one), so it cannot "
+            f"be checked against the store {demos}; rerun `pamae label --demos <store> --out {path} "
+            "--overwrite`"
+        )
+    made, expected = metadata[FINGERPRINT_KEY].decode(), demos_fingerprint(demos)
+    if made != expected:
+        source = metadata.get(DEMOS_KEY, b"?").decode()
+        raise ValueError(
+            f"{path} holds the labels of the store {source} (fingerprint {made}), not of the store "
+            f"{demos} (fingerprint {expected}); give each store its own labels, in the same order, "
+            "or rerun `pamae label` on it"
+        )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -124,7 +179,7 @@ def run(args: argparse.Namespace) -> None:
         raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
     store = read_store(args.demos)
     labels = label_store(store.frames, **thresholds(args))
-    write_labels(labels, args.out, overwrite=args.overwrite)
+    write_labels(labels, args.out, args.demos, overwrite=args.overwrite)
     agreement = expert_agreement(labels, get_task(store.info["task"]).expert_cls.stage_phases)
     shares = labels["phase"].value_counts(normalize=True).reindex(PHASES, fill_value=0.0)
     print(

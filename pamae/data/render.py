@@ -19,7 +19,15 @@ from PIL import Image
 from tqdm import tqdm
 
 import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
-from pamae.data.store import CAMERA_OF_KEY, IMAGE_KEYS, Store, read_store, write_store
+from pamae.data.store import (
+    CAMERA_OF_KEY,
+    IMAGE_KEYS,
+    Store,
+    check_replaceable,
+    is_store,
+    read_store,
+    write_store,
+)
 from pamae.sim import robosuite
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.rollout import restore_scene
@@ -62,6 +70,8 @@ def render_store(
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    if overwrite:
+        check_replaceable(out, is_store, "a demo store")
     store = read_store(demos)
     env_args = store.info["env_args"]
     env = robosuite.make(

@@ -18,16 +18,19 @@ file and one episodes file. `read_store` hands images back as PNG bytes.
 
 Writes are atomic: everything goes to a sibling temporary directory that is renamed into
 place only when complete, so a failed or killed job never leaves a half-written store.
+`read_store` refuses non-finite states, actions or gripper openings and actions outside the
+controller's range [-1, 1] (a flipped byte in a Parquet page reads back as, say, 827.3).
 """
 
 from __future__ import annotations
 
+import glob
 import io
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from PIL import Image
 
@@ -53,6 +57,8 @@ VIDEO_FILES_SIZE_IN_MB = 200
 IMAGE_KEYS = ("observation.images.agentview", "observation.images.wrist")
 IMAGE_NAMES = ["height", "width", "channel"]
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])  # HF datasets' Image()
+ACTION_LIMIT = 1.0 + 1e-6  # |a| bound of every stored action (OSC deltas and gripper are in [-1, 1])
+FINITE_KEYS = ("observation.state", "action", "observation.gripper")  # checked by read_store
 IMAGE_STATS_SAMPLES = 100  # frames decoded for the image statistics
 CAMERA_OF_KEY = {
     "observation.images.agentview": "agentview",
@@ -237,19 +243,72 @@ def task_table(episodes: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def is_store(path: Path) -> bool:
+    """A directory that a pamae step wrote as a demo store (its meta/info.json says so)."""
+    try:
+        return "codebase_version" in json.loads((Path(path) / INFO_FILE).read_text())
+    except (OSError, ValueError):
+        return False
+
+
+def check_replaceable(path: Path, looks_ours: Callable[[Path], bool], what: str) -> None:
+    """Refuse to let --overwrite delete a directory that is not `what` a pamae step wrote, or
+    one whose loss would be a disaster: the working directory, one of its parents, home, /."""
+    path = Path(path)
+    if not path.exists():
+        return
+    resolved, cwd = path.resolve(), Path.cwd().resolve()
+    if resolved in (cwd, Path.home().resolve(), Path(resolved.anchor)) or resolved in cwd.parents:
+        raise ValueError(
+            f"--overwrite refuses to replace {path}: it is the working directory, a parent of it, or home"
+        )
+    if not path.is_dir() or not looks_ours(path):
+        raise ValueError(
+            f"--overwrite refuses to replace {path}: it is not {what} written by pamae; "
+            "move it away or pick another path"
+        )
+
+
+def remove_stale_temporaries(path: Path) -> None:
+    """Delete the `.NAME.*` temporaries that a killed writer of `path` left beside it."""
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*"):
+        if stale.is_dir():
+            shutil.rmtree(stale, ignore_errors=True)
+        else:
+            stale.unlink(missing_ok=True)
+
+
 @contextmanager
-def atomic_directory(out_dir: Path, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a temporary directory that replaces `out_dir` only if the block succeeds."""
+def atomic_directory(
+    out_dir: Path,
+    overwrite: bool = False,
+    looks_ours: Callable[[Path], bool] = is_store,
+    what: str = "a store",
+) -> Iterator[Path]:
+    """Yield a temporary directory that replaces `out_dir` only if the block succeeds; with
+    `overwrite`, only a directory that `looks_ours` recognizes is replaced. Without it, a writer
+    that finds `out_dir` taken when it is done (another writer was faster) fails and leaves
+    the other's directory as it is."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"{out_dir} already exists; pass --overwrite to replace it")
+    if overwrite:
+        check_replaceable(out_dir, looks_ours, what)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out_dir)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         yield tmp
-        if out_dir.exists():
+        if overwrite and out_dir.exists():
             shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
+        try:
+            os.rename(tmp, out_dir)  # fails on an existing non-empty directory
+        except OSError as err:
+            if out_dir.exists():
+                raise FileExistsError(
+                    f"{out_dir} was written by another process meanwhile; left as it is"
+                ) from err
+            raise
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -257,17 +316,28 @@ def atomic_directory(out_dir: Path, overwrite: bool = False) -> Iterator[Path]:
 
 @contextmanager
 def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a temporary path beside `path` that replaces it only if the block succeeds."""
+    """Yield a temporary path beside `path` that replaces it only if the block succeeds. Without
+    `overwrite` the file is published with a hard link, which fails if another writer has
+    published it meanwhile, so two writers of one output cannot both succeed."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} already exists; pass --overwrite to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
     handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     os.close(handle)
     tmp = Path(tmp_name)
     try:
         yield tmp
-        os.replace(tmp, path)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise FileExistsError(
+                    f"{path} was written by another process meanwhile; left as it is"
+                ) from None
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -322,7 +392,46 @@ def write_store(
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
 
 
-def _read_info(root: Path) -> dict:
+def _flat_values(column: pa.ChunkedArray) -> tuple[np.ndarray, np.ndarray | None]:
+    """A numeric column's values as one flat array, and for a vector column the table row of
+    each value (None for a scalar column: value i is row i)."""
+    array = column.combine_chunks()
+    if pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
+        return array.flatten().to_numpy(zero_copy_only=False), pc.list_parent_indices(array).to_numpy()
+    return array.to_numpy(zero_copy_only=False), None
+
+
+def check_frame_values(table: pa.Table, path: Path) -> None:
+    """Refuse a frame table (read from `path`) whose state, action or gripper holds a NaN or
+    inf, or whose action leaves [-ACTION_LIMIT, ACTION_LIMIT]; the error names the row, its
+    episode and frame, and the value. Vectorized: milliseconds for a million values."""
+    for key in FINITE_KEYS:
+        if key not in table.column_names:
+            continue
+        values, rows = _flat_values(table.column(key))
+        bad = ~np.isfinite(values)
+        if key == "action":
+            bad |= np.abs(values) > ACTION_LIMIT
+        if not bad.any():
+            continue
+        i = int(np.argmax(bad))
+        row = i if rows is None else int(rows[i])
+        name = key if rows is None else f"{key}[{i - int(np.searchsorted(rows, row))}]"
+        where = f"row {row}"
+        if "episode_index" in table.column_names and "frame_index" in table.column_names:
+            episode = table.column("episode_index")[row].as_py()
+            frame = table.column("frame_index")[row].as_py()
+            where += f" (episode {episode}, frame {frame})"
+        what = "outside [-1, 1]" if np.isfinite(values[i]) else "not finite"
+        raise StoreError(
+            f"{path}: {where} has {name} = {values[i]:.6g}, {what} ({int(bad.sum())} such values in "
+            f"{key}); the store is corrupt or was not written by `pamae collect`: collect it again"
+        )
+
+
+def read_info(root: Path) -> dict:
+    """meta/info.json of the store at `root`, checked to be of the layout this reader knows."""
+    root = Path(root)
     try:
         info = json.loads((root / INFO_FILE).read_text())
     except json.JSONDecodeError as err:
@@ -346,13 +455,14 @@ def read_store(root: Path, columns: list[str] | None = None) -> Store:
             if (root / LEGACY_EPISODES_FILE).is_file():
                 hint = f" ({LEGACY_EPISODES_FILE} marks a store of the older layout: collect it again)"
             raise StoreError(f"store {root} is incomplete: {part} is missing{hint}")
-    info = _read_info(root)
+    info = read_info(root)
     try:
         episodes = pq.read_table(root / EPISODES_FILE).to_pandas()
         tasks = pq.read_table(root / TASKS_FILE).to_pandas()
         table = pq.read_table(root / DATA_FILE, columns=columns)
     except (pa.ArrowInvalid, OSError) as err:
         raise StoreError(f"store {root} has an unreadable Parquet file: {err}") from None
+    check_frame_values(table, root / DATA_FILE)
     for key in IMAGE_KEYS:
         if key in table.column_names:
             table = table.set_column(table.column_names.index(key), key, image_bytes(table.column(key)))

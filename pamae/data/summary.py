@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 
-from pamae.data.labels import PHASES, expert_agreement
+from pamae.data.labels import PHASES, check_labels, expert_agreement
 from pamae.data.store import atomic_file, read_store
 
 
@@ -17,6 +17,7 @@ def summarize_task(demos: Path, labels_file: Path) -> dict:
     from pamae.tasks import get_task
 
     store = read_store(demos, columns=["episode_index", "frame_index"])
+    check_labels(labels_file, demos)
     labels = pq.read_table(labels_file).to_pandas()
     if len(labels) != len(store.frames):
         raise ValueError(f"{labels_file} has {len(labels)} rows but {demos} has {len(store.frames)} frames")

@@ -81,10 +81,11 @@ class Backbone(nn.Module):
         parts = [encoder(images[:, i]) for i, encoder in enumerate(self.cameras)]
         parts.append(self.word_embed(tokens))
         b = tokens.shape[0]
-        masks = [torch.ones(b, sum(p.shape[1] for p in parts[:-1]), dtype=torch.bool), tokens != 0]
+        on = {"dtype": torch.bool, "device": tokens.device}
+        masks = [torch.ones(b, sum(p.shape[1] for p in parts[:-1]), **on), tokens != 0]
         if self.state_tokens:
             parts.append(self.bin_embed(discretize(state, self.cfg.state_bins)))
-            masks.append(torch.ones(b, STATE_DIM, dtype=torch.bool))
+            masks.append(torch.ones(b, STATE_DIM, **on))
         x = torch.cat(parts, dim=1) + self.slot_embed
         mask = torch.cat(masks, dim=1)
         for block in self.blocks:

@@ -51,6 +51,18 @@ def load_checkpoint(path: Path) -> dict:
     return data
 
 
+def check_finished(data: dict, source: str) -> None:
+    """Refuse an intermediate checkpoint (`step` < `total_steps`: a last.pt of a run that has
+    not finished) where a trained model is expected; checkpoints without both keys (not
+    written by `pamae train`) are not judged here."""
+    step, total = data.get("step"), data.get("total_steps")
+    if step is not None and total is not None and int(step) < int(total):
+        raise CheckpointError(
+            f"{source} is an intermediate checkpoint (step {int(step)} of {int(total)}, "
+            f"stage {data.get('stage')!r}): evaluate the model.pt of a finished run"
+        )
+
+
 def model_from_checkpoint(data: dict) -> tuple[VLA, Normalizer, WordTokenizer]:
     """Rebuild the model exactly as trained (weights loaded, eval mode)."""
     method = MethodConfig.from_dict(data["method"])

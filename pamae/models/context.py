@@ -15,12 +15,13 @@ from pathlib import Path
 import torch
 
 from pamae.data.dataset import FrameDataset
+from pamae.device import to_device
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 
 
 class LiveContext:
-    """h_t computed by the (frozen) backbone for the requested frames."""
+    """h_t computed by the (frozen) backbone for the requested frames, on the model's device."""
 
     def __init__(self, model: VLA, dataset: FrameDataset, normalizer: Normalizer):
         if dataset.data.images is None:
@@ -29,20 +30,29 @@ class LiveContext:
 
     @torch.no_grad()
     def __call__(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        frames = self.dataset.frames(index)
+        device = next(self.model.parameters()).device
+        frames = to_device(self.dataset.frames(index.cpu()), device)
         state = self.normalizer.normalize("state", frames["state"])
         return self.model.encode(frames["images"], frames["tokens"], state)
 
 
 class ContextCache:
-    """Precomputed h_t (N, L, d) and masks (N, L), indexed by global frame index."""
+    """Precomputed h_t (N, L, d) and masks (N, L), indexed by global frame index. The cache stays
+    in CPU memory (at the paper scale it outgrows a GPU's); rows go to `device` as requested."""
 
-    def __init__(self, context: torch.Tensor, mask: torch.Tensor):
+    def __init__(self, context: torch.Tensor, mask: torch.Tensor, device: torch.device | None = None):
         self.context, self.mask = context, mask
+        self.device = device or context.device
 
     def __call__(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         # index_select copies whole rows; context[index] goes element by element (4x slower)
-        return self.context.index_select(0, index), self.mask.index_select(0, index)
+        index = index.cpu()
+        rows = self.context.index_select(0, index), self.mask.index_select(0, index)
+        return to_device(rows, self.device)
+
+    def on(self, device: torch.device) -> ContextCache:
+        """The same cache, serving its rows on `device`."""
+        return ContextCache(self.context, self.mask, device)
 
     def to_dict(self) -> dict[str, torch.Tensor]:
         return {"context": self.context, "mask": self.mask}
@@ -61,7 +71,7 @@ def compute_contexts(
             context = torch.empty((stop - start, *ctx.shape[1:]), dtype=ctx.dtype)
             mask = torch.empty((stop - start, *m.shape[1:]), dtype=torch.bool)
         rows = slice(first - start, first - start + len(index))
-        context[rows], mask[rows] = ctx, m
+        context[rows], mask[rows] = ctx.cpu(), m.cpu()
         if progress is not None:
             progress(len(index))
     return ContextCache(context, mask)
@@ -76,7 +86,7 @@ def backbone_digest(model: VLA, vocab: list[str]) -> str:
     digest = hashlib.sha256("\n".join(vocab).encode())
     for name, tensor in sorted(model.backbone.state_dict().items()):
         digest.update(name.encode())
-        digest.update(tensor.detach().contiguous().numpy().tobytes())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return digest.hexdigest()[:16]
 
 

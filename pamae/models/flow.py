@@ -60,7 +60,7 @@ def sample(velocity_fn: VelocityFn, noise: torch.Tensor, num_steps: int) -> torc
     dt = -1.0 / num_steps
     x = noise
     for step in range(num_steps):
-        tau = torch.full((noise.shape[0],), 1.0 + step * dt, dtype=noise.dtype)
+        tau = torch.full((noise.shape[0],), 1.0 + step * dt, dtype=noise.dtype, device=noise.device)
         x = x + dt * velocity_fn(x, tau)
     return x
 
@@ -83,7 +83,7 @@ def sincos_embedding(
     """Sine-cosine features of the flow time (openpi's periods), (B,) -> (B, dim)."""
     if dim % 2:
         raise ValueError(f"time embedding width must be even, got {dim}")
-    fraction = torch.linspace(0.0, 1.0, dim // 2, dtype=tau.dtype)
+    fraction = torch.linspace(0.0, 1.0, dim // 2, dtype=tau.dtype, device=tau.device)
     period = min_period * (max_period / min_period) ** fraction
     angle = tau[:, None] / period[None, :] * 2.0 * math.pi
     return torch.cat([torch.sin(angle), torch.cos(angle)], dim=-1)

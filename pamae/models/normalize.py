@@ -50,11 +50,11 @@ class Normalizer:
         return (s["q01"] + s["q99"]) / 2, ((s["q99"] - s["q01"]) / 2).clamp_min(EPS)
 
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
-        center, half_range = self._affine(key)
+        center, half_range = (t.to(x.device) for t in self._affine(key))
         return (x - center) / half_range
 
     def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
-        center, half_range = self._affine(key)
+        center, half_range = (t.to(x.device) for t in self._affine(key))
         return x * half_range + center
 
     def to_dict(self) -> dict:

@@ -25,20 +25,23 @@ ContextFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 def draw_noise(
     batch: int, horizon: int, action_dim: int, generator: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """eps ~ N(0, I) (B, H, 7) and tau ~ Beta(1.5, 1)*0.999+0.001 (B,), from one generator."""
+    """eps ~ N(0, I) (B, H, 7) and tau ~ Beta(1.5, 1)*0.999+0.001 (B,), from one (CPU) generator.
+
+    The training loop draws them for the whole batch, before the batch is split between
+    data-parallel processes or moved to a GPU, so every process and device sees the same draw."""
     noise = torch.randn((batch, horizon, action_dim), generator=generator)
     return noise, sample_tau(batch, generator)
 
 
 def pretrain_loss(
-    model: VLA, batch: dict, normalizer: Normalizer, generator: torch.Generator
+    model: VLA, batch: dict, normalizer: Normalizer, noise: torch.Tensor, tau: torch.Tensor
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """L_fm of backbone + dense expert, trained end to end."""
+    """L_fm of backbone + dense expert, trained end to end; noise (B, H, 7) and tau (B,) from
+    `draw_noise`."""
     state = normalizer.normalize("state", batch["state"])
     chunk = normalizer.normalize("action", batch["actions"])
     context, mask = model.encode(batch["images"], batch["tokens"], state)
     cond = model.condition(context, mask, state, batch["phi"])
-    noise, tau = draw_noise(chunk.shape[0], chunk.shape[1], chunk.shape[2], generator)
     out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
     return fm, {"fm": fm}
@@ -50,10 +53,12 @@ def finetune_loss(
     contexts: ContextFn,
     normalizer: Normalizer,
     weights: dict[str, float],
-    generator: torch.Generator,
+    noise: torch.Tensor,
+    tau: torch.Tensor,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """L_fm + sum_k lambda_k L_k on a batch of adjacent pairs, with the backbone context from
-    `contexts` (a cache or the live frozen backbone)."""
+    """L_fm + sum_k lambda_k L_k on a batch of B adjacent pairs, with the backbone context from
+    `contexts` (a cache or the live frozen backbone); noise (B, H, 7) and tau (B,) from
+    `draw_noise`, shared by the two frames of a pair."""
     prev, cur = pair["prev"], pair["cur"]
     frames = {key: torch.cat([prev[key], cur[key]]) for key in cur if key != "images"}
     b = prev["index"].shape[0]
@@ -61,7 +66,6 @@ def finetune_loss(
     chunk = normalizer.normalize("action", frames["actions"])
     context, mask = contexts(frames["index"])
     cond = model.condition(context, mask, state, frames["phi"])
-    noise, tau = draw_noise(b, chunk.shape[1], chunk.shape[2], generator)
     noise, tau = noise.repeat(2, 1, 1), tau.repeat(2)
     out = model.action(interpolate(chunk, noise, tau), tau, cond)
     terms = {"fm": flow_matching_loss(out.velocity, target_velocity(chunk, noise), frames["action_mask"])}
@@ -69,7 +73,7 @@ def finetune_loss(
     if method.kind in ("pamae", "labeled"):
         terms["phase"] = phase_loss(out.phase_logits, frames["phase"])
     if method.kind == "pamae":
-        priors = phase_priors(method.experts, method.prior_primary, method.prior_secondary)  # p^(y)
+        priors = phase_priors(method.experts, method.prior_primary, method.prior_secondary).to(out.pi.device)
         terms["route"] = route_loss(out.pi, priors[frames["phase"]])
         terms["smooth"] = smooth_loss(out.pi[b:], out.pi[:b])
         terms["lb"] = load_balance_loss(out.pi)

@@ -29,6 +29,10 @@ Returns:
 No phase labels are used at inference. ProgressVLA remembers h_0 from the t = 0 call.
 The raw phi_t computed here is standardized inside the model (VLA.condition), as in training.
 
+Devices: `load_policy(ckpt, device="cuda", precision="bf16")` runs the model there (the
+defaults, "cpu" and "fp32", are the reported protocol's); observations and the flow noise,
+drawn on the CPU from each episode's generator, move to it per call, results come back as numpy.
+
 Diagnostic: `load_policy(ckpt, force_experts=[4, 5])` routes every flow step of a PAMAE policy
 to those experts (router weights renormalized over them) instead of its top-k; "topk" then
 holds the forced ids.
@@ -42,8 +46,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pamae.device import autocast, resolve_device, resolve_precision, to_device
 from pamae.models.backbone import pool_context
-from pamae.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
+from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint, model_from_checkpoint
 from pamae.models.config import ACTION_DIM
 from pamae.models.pamae import PamaeExpert
 from pamae.models.phase import gripper_opening, phi_step
@@ -66,10 +71,21 @@ class Policy:
     # whose outputs are dropped), so a trial's actions are the same whatever its batch.
     MIN_BATCH = 8
 
-    def __init__(self, checkpoint: dict, source: str = "checkpoint", force_experts: list[int] | None = None):
+    def __init__(
+        self,
+        checkpoint: dict,
+        source: str = "checkpoint",
+        force_experts: list[int] | None = None,
+        device: str = "cpu",
+        precision: str = "fp32",
+    ):
         if checkpoint.get("stage") not in ("pretrain", "finetune"):
             raise CheckpointError(f"{source}: unknown training stage {checkpoint.get('stage')!r}")
+        check_finished(checkpoint, source)
         self.model, self.normalizer, self.tokenizer = model_from_checkpoint(checkpoint)
+        self.device = resolve_device(device)
+        self.dtype = resolve_precision(precision, self.device)
+        self.model.to(self.device)
         self.method = self.model.method
         if force_experts is not None:
             if not isinstance(self.model.action, PamaeExpert):
@@ -137,7 +153,7 @@ class Policy:
         # inference_mode skips autograd's bookkeeping entirely (14% faster per chunk); only
         # ProgressVLA, whose guidance differentiates progress at sampling, keeps plain no_grad.
         mode = torch.no_grad() if self.method.kind == "progress" else torch.inference_mode()
-        with mode:
+        with mode, autocast(self.device, self.dtype):
             return self._predict_chunks(observations, histories, episodes)
 
     def _predict_chunks(
@@ -145,14 +161,15 @@ class Policy:
     ) -> list[tuple[np.ndarray, dict | None]]:
         count = len(observations)
         rows = list(range(count)) + [count - 1] * max(0, self.MIN_BATCH - count)
-        raw_state = np.stack([np.asarray(observations[i]["state"]) for i in rows])
-        state = self.normalizer.normalize("state", torch.as_tensor(raw_state, dtype=torch.float32))
+        raw_state = torch.as_tensor(np.stack([np.asarray(observations[i]["state"]) for i in rows]))
         tokens = torch.stack(
             [self.tokenizer.encode(observations[i]["instruction"], self.model.cfg.max_tokens) for i in rows]
         )
         images = torch.stack([self._images(observations[i]) for i in rows])
-        context, mask = self.model.encode(images, tokens, state)
         phi = torch.stack([self._phi(observations[i], histories[i]) for i in rows])
+        raw_state, tokens, images, phi = to_device((raw_state.float(), tokens, images, phi), self.device)
+        state = self.normalizer.normalize("state", raw_state)
+        context, mask = self.model.encode(images, tokens, state)
         cond = self.model.condition(context, mask, state, phi)
         pooled_first = None
         if self.method.kind == "progress":
@@ -169,22 +186,31 @@ class Policy:
         noise = torch.cat(
             [torch.randn(shape, generator=episodes[i].generator) for i in range(count)]
             + [torch.zeros((len(rows) - count, *shape[1:]))]
-        )
+        ).to(self.device)
         chunk, outputs = self.model.sample(cond, noise, self.flow_steps, pooled_first)
-        actions = self.normalizer.unnormalize("action", chunk).clamp(-1.0, 1.0).numpy().astype(np.float32)
+        chunk = self.normalizer.unnormalize("action", chunk.float()).clamp(-1.0, 1.0)
+        actions = chunk.cpu().numpy().astype(np.float32)
         if outputs[0].pi is None:
             return [(actions[i], None) for i in range(count)]
         tau = np.array([1.0 - i / self.flow_steps for i in range(self.flow_steps)], dtype=np.float32)
-        weights = torch.stack([o.pi_sparse for o in outputs], dim=1).numpy()  # (B, N, M)
-        probs = torch.stack([o.pi for o in outputs], dim=1).numpy()
-        topk = torch.stack([o.topk for o in outputs], dim=1).numpy()
+        weights = torch.stack([o.pi_sparse for o in outputs], dim=1).float().cpu().numpy()  # (B, N, M)
+        probs = torch.stack([o.pi for o in outputs], dim=1).float().cpu().numpy()
+        topk = torch.stack([o.topk for o in outputs], dim=1).cpu().numpy()
         return [
             (actions[i], {"weights": weights[i], "probs": probs[i], "topk": topk[i], "tau": tau})
             for i in range(count)
         ]
 
 
-def load_policy(checkpoint_path: str | Path, force_experts: list[int] | None = None) -> Policy:
+def load_policy(
+    checkpoint_path: str | Path,
+    force_experts: list[int] | None = None,
+    device: str = "cpu",
+    precision: str = "fp32",
+) -> Policy:
     """A ready-to-run policy from a training checkpoint (pretrain or fine-tune); `force_experts`
-    (PAMAE only) replaces the top-k by those expert ids (a diagnostic)."""
-    return Policy(load_checkpoint(Path(checkpoint_path)), str(checkpoint_path), force_experts)
+    (PAMAE only) replaces the top-k by those expert ids (a diagnostic); `device` and
+    `precision` as `pamae eval --device/--precision` (pamae.device)."""
+    return Policy(
+        load_checkpoint(Path(checkpoint_path)), str(checkpoint_path), force_experts, device, precision
+    )

@@ -12,6 +12,7 @@ import numpy as np
 
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.expert import ScriptedExpert
+from pamae.tasks.model_xml import checked_model_xml
 
 
 @dataclass
@@ -38,9 +39,10 @@ def restore_scene(
     env: PamaeTask, ep_meta: dict, model_file: str, sim_state: np.ndarray | None = None
 ) -> None:
     """Rebuild a recorded episode's scene exactly: its episode meta, its MJCF (which holds the
-    fixture placements the flattened state lacks) and, if given, a recorded sim state."""
+    fixture placements the flattened state lacks) and, if given, a recorded sim state. The MJCF
+    may only name robosuite's and our assets (pamae.tasks.model_xml)."""
     env.set_ep_meta(ep_meta)
-    env.reset_from_xml_string(model_file)
+    env.reset_from_xml_string(checked_model_xml(model_file))
     if sim_state is not None:
         env.sim.set_state_from_flattened(np.asarray(sim_state))
         env.sim.forward()

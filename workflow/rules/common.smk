@@ -1,4 +1,4 @@
-# Shared helpers: config validation, the selected scale, and the package sources each job runs.
+# Shared helpers: config validation, the selected scale, and the package files each job runs.
 import json
 import sys
 
@@ -14,6 +14,8 @@ if (_ENV_BIN / "pamae").is_file():
     shell.prefix(f'set -euo pipefail; export PATH="{_ENV_BIN}:$PATH"; ')
 
 from pamae import controls  # noqa: E402
+from pamae.cli import COMMANDS  # noqa: E402
+from pamae.code_inputs import code_inputs  # noqa: E402
 from pamae.config import ConfigError, validate_config  # noqa: E402
 
 try:
@@ -47,39 +49,28 @@ REPO = Path(workflow.basedir)
 CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")
 
 
+def command_code(*commands):
+    """Package files that `pamae <command>` runs or reads, as inputs, so that editing them reruns it.
+
+    The import closure of the command's module (pamae.cli.COMMANDS), derived by pamae.code_inputs.
+    """
+    return code_inputs(*(COMMANDS[command][0] for command in commands))
+
+
+def task_code(command):
+    """Input function: command_code of a per-task job, with the task's own module."""
+    return lambda wildcards: code_inputs(COMMANDS[command][0], f"pamae.tasks.{wildcards.task}")
+
+
 def code(*paths):
-    """Package sources a job runs, declared as inputs, so that editing them reruns it."""
-    return [str(REPO / "pamae" / p) for p in paths]
+    """command_code by module path under pamae/ (e.g. "summarize.py"), for rules not named by command."""
+    modules = (".".join(["pamae", *Path(p).with_suffix("").parts]).removesuffix(".__init__") for p in paths)
+    return code_inputs(*modules)
 
 
-# models/phase.py: the env's gripper opening g_t (finger_opening) is defined there
-TASK_CODE = ["sim.py", "tasks/__init__.py", "tasks/registry.py", "tasks/base.py", "tasks/expert.py", "models/phase.py"]
+TRAIN_CODE = command_code("train")
+EVAL_CODE = command_code("eval")
 
-
-def task_code(*extra):
-    """Input function: the task's own module, the shared task framework and `extra` sources."""
-    return lambda wildcards: code(*TASK_CODE, f"tasks/{wildcards.task}.py", *extra)
-
-
-MODEL_CODE = [f"models/{p.name}" for p in sorted((REPO / "pamae" / "models").glob("*.py"))]
-# models/policy.py is the inference API: evaluation runs it, training does not
-TRAIN_CODE = code(
-    "train.py",
-    "validation.py",
-    "config.py",
-    "data/dataset.py",
-    "data/tokenizer.py",
-    "data/store.py",
-    *(p for p in MODEL_CODE if p != "models/policy.py"),
-)
-EVAL_CODE = code(
-    "eval.py",
-    "controls.py",
-    "data/labels.py",
-    "data/store.py",
-    "data/tokenizer.py",
-    *dict.fromkeys([*MODEL_CODE, *TASK_CODE]),
-)
 # every method is evaluated and reported; the positive controls (kind control) are never trained
 METHODS = list(config["methods"])
 TRAINED_METHODS = controls.trained_methods(config)

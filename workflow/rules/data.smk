@@ -3,7 +3,7 @@
 
 rule collect:
     input:
-        task_code("tasks/rollout.py", "data/collect.py", "data/store.py"),
+        task_code("collect"),
     output:
         directory(f"{RESULTS}/{{split}}/{{task}}"),
     wildcard_constraints:
@@ -30,7 +30,7 @@ rule collect:
 rule render:
     input:
         demos=lambda w: f"{RESULTS}/{w.rendered.replace('rendered', 'demos')}/{w.task}",
-        code=task_code("data/render.py", "data/store.py"),
+        code=task_code("render"),
     output:
         directory(f"{RESULTS}/{{rendered}}/{{task}}"),
     wildcard_constraints:
@@ -52,7 +52,7 @@ rule render:
 rule label:
     input:
         demos=f"{RESULTS}/demos/{{task}}",
-        code=code("data/labels.py", "data/store.py"),
+        code=command_code("label"),
     output:
         f"{RESULTS}/labels/{{task}}.parquet",
     params:
@@ -76,7 +76,7 @@ rule data_summary:
     input:
         demos=expand(f"{RESULTS}/demos/{{task}}", task=TASKS),
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
-        code=code("data/summary.py"),
+        code=command_code("data-summary"),
     output:
         reported(f"{REPORTS}/data_summary.csv", "data", "Data"),
     params:
@@ -96,7 +96,7 @@ rule contact_sheet:
     input:
         demos=expand(f"{RESULTS}/demos/{{task}}", task=TASKS),
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
-        code=code("data/contact_sheet.py", "data/render.py"),
+        code=command_code("contact-sheet"),
     output:
         reported(f"{REPORTS}/figures/tasks.png", "data", "Data"),
     conda:

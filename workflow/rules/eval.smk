@@ -20,6 +20,7 @@ rule evaluate:
         labels=config["phase_labels"],
         action_noise=lambda w: action_noise(w.method),
         batch=f"--batch {SCALE_CFG['eval']['batch']}" if SCALE_CFG["eval"].get("batch") else "",
+        device=DEVICE,
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
@@ -33,7 +34,8 @@ rule evaluate:
         " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
         " --eval-seed-start {params.seed_start} --randomization {params.randomization} --delta-g {params.labels[delta_g]}"
         " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]} --action-noise {params.action_noise}"
-        " {params.batch} --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
+        " {params.batch} --device {params.device} --out {output.episodes} --routing-out {output.routing}"
+        " > {log} 2>&1"
 
 
 rule method_summary:

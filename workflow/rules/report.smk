@@ -9,7 +9,7 @@ rule report:
         paper=[
             str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv", "routing.csv")
         ],
-        code=code("report.py", "metrics.py"),
+        code=command_code("report"),
     output:
         table1=reported(f"{REPORTS}/table1.csv", "table1", "Tables"),
         table2=reported(f"{REPORTS}/table2.csv", "table2", "Tables"),
@@ -35,7 +35,7 @@ rule report:
 
 rule params_table:
     input:
-        code=code(*MODEL_CODE),
+        code=code_inputs("pamae.models.summary"),
     output:
         reported(f"{REPORTS}/params.csv", "params", "Tables"),
     params:
@@ -57,7 +57,7 @@ rule figures:
         success=f"{REPORTS}/success.csv",
         routing=eval_outputs(".routing.parquet"),
         losses=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
-        code=code("figures.py", "report.py", "metrics.py"),
+        code=command_code("figures"),
     output:
         success=reported(f"{REPORTS}/figures/success.png", "figures", "Figures"),
         usage=reported(f"{REPORTS}/figures/expert_usage.png", "figures", "Figures"),

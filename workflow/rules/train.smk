@@ -5,6 +5,17 @@
 # demos minus their validation episodes. Fine-tuning writes validation L_fm along the run.
 PRETRAIN_SPLIT = "pretrain_rendered" if SCALE_CFG["data"].get("pretrain") else "rendered"
 PRETRAIN_HOLDOUT = "--holdout-episodes 0" if PRETRAIN_SPLIT == "pretrain_rendered" else ""
+# scales.<S>.device (schema default auto) and train.processes (default 1): more than one process
+# starts the job under torchrun, data-parallel (pamae.distributed; docs/gpu.md)
+DEVICE = SCALE_CFG.get("device", "auto")
+# A job trains in results/<scale>/partial/... and moves it to its output when complete: Snakemake
+# deletes the output of a killed job, not this, so the rerun resumes from the last checkpoint
+# when the settings and code are unchanged (pamae train --work-dir), instead of from step 0.
+PARTIAL = f"{RESULTS}/partial"
+PROCESSES = SCALE_CFG["train"].get("processes", 1)
+TRAIN_COMMAND = (
+    "pamae train" if PROCESSES == 1 else f"torchrun --standalone --nproc-per-node {PROCESSES} -m pamae train"
+)
 
 
 rule pretrain:
@@ -21,6 +32,9 @@ rule pretrain:
         settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
         seed=config["seed"],
         holdout=PRETRAIN_HOLDOUT,
+        command=TRAIN_COMMAND,
+        device=DEVICE,
+        work_dir=lambda w: f"{PARTIAL}/pretrain/{w.backbone}",
     benchmark:
         f"{RESULTS}/benchmarks/pretrain/{{backbone}}.tsv"
     log:
@@ -30,9 +44,9 @@ rule pretrain:
     resources:
         **resources_of("pretrain"),
     shell:
-        "pamae train --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
+        "{params.command} --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
         " --scale {params.scale} --demos {input.demos} --out {output} --overwrite {params.holdout}"
-        " > {log} 2>&1"
+        " --device {params.device} --work-dir {params.work_dir} > {log} 2>&1"
 
 
 rule finetune:
@@ -51,6 +65,9 @@ rule finetune:
         settings=lambda w: as_json(
             [config["methods"][w.method], SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]
         ),
+        command=TRAIN_COMMAND,
+        device=DEVICE,
+        work_dir=lambda w: f"{PARTIAL}/finetune/{w.method}/seed{w.seed}",
     benchmark:
         f"{RESULTS}/benchmarks/finetune/{{method}}/seed{{seed}}.tsv"
     log:
@@ -60,6 +77,7 @@ rule finetune:
     resources:
         **resources_of("finetune"),
     shell:
-        "pamae train --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
+        "{params.command} --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
         " --config {params.config} --scale {params.scale} --init {input.pretrained}/model.pt"
-        " --demos {input.demos} --labels {input.labels} --out {output} --overwrite > {log} 2>&1"
+        " --demos {input.demos} --labels {input.labels} --out {output} --overwrite --device {params.device}"
+        " --work-dir {params.work_dir} > {log} 2>&1"

@@ -5,7 +5,7 @@
 rule validation_report:
     input:
         runs=expand(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train", method=TRAINED_METHODS, seed=SEEDS),
-        code=code("validation_report.py"),
+        code=command_code("validation-report"),
     output:
         table=reported(f"{REPORTS}/validation.csv", "validation", "Validation"),
         figure=reported(f"{REPORTS}/figures/validation_curves.png", "validation", "Validation"),

@@ -16,7 +16,7 @@ rule video:
         episodes=lambda w: expand(EVALUATED, method=w.method, seed=SEEDS, task=w.task, suffix=""),
         routing=lambda w: expand(EVALUATED, method=w.method, seed=SEEDS, task=w.task, suffix=".routing"),
         train=lambda w: expand(f"{RESULTS}/methods/{policy_method(w.method)}/seed{{seed}}/train", seed=SEEDS),
-        code=code("video.py", "tasks/rollout.py") + EVAL_CODE,
+        code=command_code("video"),
     output:
         report(
             directory(f"{REPORTS}/videos/{{method}}/{{task}}"),

@@ -32,6 +32,8 @@ $defs:
       model: {$ref: "#/$defs/model"}
       train: {$ref: "#/$defs/train"}
       eval: {$ref: "#/$defs/eval"}
+      # where training and evaluation jobs run (pamae train/eval --device); auto = cuda when present
+      device: {enum: [auto, cpu, cuda], default: auto}
       # per rule (`default` for the rest): what a job asks a scheduler for
       resources:
         type: object
@@ -44,6 +46,9 @@ $defs:
           properties:
             mem_mb: {type: integer, minimum: 1}
             runtime: {type: integer, minimum: 1}
+            # GPUs per job and their model, as snakemake's slurm executor reads them (--gpus)
+            gpu: {type: integer, minimum: 0}
+            gpu_model: {type: string}
   eval:
     type: object
     additionalProperties: false
@@ -102,6 +107,9 @@ $defs:
       grad_clip: {type: number, exclusiveMinimum: 0}
       checkpoint_every: {type: integer, minimum: 1}
       log_every: {type: integer, minimum: 1}
+      # data-parallel processes per training job (torchrun; one GPU each on cuda); batch_size
+      # is the global batch and must divide evenly between them
+      processes: {type: integer, minimum: 1, default: 1}
   fraction: {type: number, minimum: 0, maximum: 1}
   weight: {type: number, minimum: 0}
   method:
