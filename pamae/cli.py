@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("pamae.data.collect", "run a task's scripted expert and store successful demos"),
@@ -52,7 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         module.run(args)
     except USER_ERRORS as err:
-        message = err.args[0] if isinstance(err, KeyError) and err.args else err
+        message = err
+        if isinstance(err, KeyError) and err.args:  # str(KeyError) quotes its message
+            key = str(err.args[0])
+            where = traceback.extract_tb(err.__traceback__)[-1]
+            message = key if " " in key else f"missing key {key!r} (read at {where.filename}:{where.lineno})"
         print(f"pamae {name}: error: {message}", file=sys.stderr)
         return 1
     return 0

@@ -18,6 +18,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
+import mujoco  # noqa: E402
+
 with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
     import robosuite  # noqa: E402
     import robosuite.macros as macros  # noqa: E402
@@ -28,6 +30,12 @@ for _handler in _logger.handlers:
     if isinstance(_handler, logging.StreamHandler) and not isinstance(_handler, logging.FileHandler):
         _handler.setStream(sys.stderr)
 _logger.setLevel(logging.WARNING)
+
+# MuJoCo's own warning handler prints and appends to MUJOCO_LOG.TXT in whatever directory a job
+# runs in (the repository, for the workflow); route its warnings to a logger instead. Physics
+# faults are still detected, from the warning counters in mjData (pamae.physics).
+_mujoco_logger = logging.getLogger("pamae.mujoco")
+mujoco.set_mju_user_warning(lambda message: _mujoco_logger.warning("MuJoCo warning: %s", message))
 
 macros.IMAGE_CONVENTION = "opencv"
 # Physics step (robosuite's default is 2 ms). At control_freq 20 an action runs 50 ms / step

@@ -628,6 +628,12 @@ def train_run(
     settings = run_settings(args, scale, method, cfg, train)
     if args.overwrite and args.out.exists():
         check_replaceable(args.out, is_training_run, "a training run")
+        inputs = [*args.demos, *(args.labels or []), *([args.init] if args.init else [])]
+        inside = [path for path in inputs if Path(path).resolve().is_relative_to(args.out.resolve())]
+        if inside:
+            raise ValueError(
+                f"--overwrite refuses to replace {args.out}: it holds {inside[0]}, an input of this run"
+            )
     work_dir = work_dir_of(args)
     work = work_dir or args.out  # where this run writes; moved to OUT at the end
     with world.main_first():  # rank 0 prepares OUT (and writes context caches) before the others read
@@ -639,10 +645,15 @@ def train_run(
             return
         torch.manual_seed(args.seed)
         holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
-        if init is None:
-            setup = setup_pretrain(args, method, cfg, holdout, device)
-        else:
-            setup = setup_finetune(args, method, cfg, init, train, holdout, device)
+        try:
+            if init is None:
+                setup = setup_pretrain(args, method, cfg, holdout, device)
+            else:
+                setup = setup_finetune(args, method, cfg, init, train, holdout, device)
+        except BaseException:
+            if world.main and resume_from is None and work.is_dir() and not any(work.iterdir()):
+                work.rmdir()  # an input error leaves no empty OUT that a rerun would call "already exists"
+            raise
     model = setup.model
     if isinstance(setup.contexts, ContextCache):
         setup.contexts = setup.contexts.on(device)

@@ -244,3 +244,19 @@ def test_eval_refuses_a_checkpoint_named_as_another_method_and_an_existing_out(p
     assert (tmp_path / "e.parquet").read_bytes() == written
     run(eval_args(model, tmp_path, "--method", "pi0", "--overwrite"))
     assert pd.read_parquet(tmp_path / "e.parquet")["method"].tolist() == ["pi0"]
+
+
+def test_a_missing_key_names_itself_and_where_it_was_read(capsys, monkeypatch):
+    import pamae.cli
+    import pamae.data.summary
+
+    def lacks_method(args):
+        return {}["method"]
+
+    monkeypatch.setattr(pamae.data.summary, "run", lacks_method)
+    argv = ["data-summary", "--demos", "d", "--labels", "l", "--out", "o.csv", "--scale", "smoke"]
+    assert pamae.cli.main(argv) == 1
+    err = capsys.readouterr().err
+    assert re.search(
+        r"pamae data-summary: error: missing key 'method' \(read at .*test_cross_checks.py:\d+\)", err
+    )

@@ -2,6 +2,7 @@
 
 import argparse
 import inspect
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -20,7 +21,10 @@ THRESHOLDS = {"delta_g": 0.02, "delta_v": 0.003, "delta_c": 0.85}
 
 
 class StandIn:
-    """The batched policy protocol (`new_episode`, `predict_chunks`) over a per-episode `chunk`."""
+    """The batched policy protocol (`new_episode`, `predict_chunks`) over a per-episode `chunk`;
+    it stands in for a pi0 checkpoint (`pamae eval --method pi0`)."""
+
+    method = SimpleNamespace(name="pi0")
 
     def new_episode(self, seed: int):
         return seed

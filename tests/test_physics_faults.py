@@ -130,7 +130,7 @@ def test_the_eval_command_fails_on_a_policy_exception(tmp_path, monkeypatch):
 
     monkeypatch.setattr(pamae.models.policy, "load_policy", lambda *args, **kwargs: CrashingPolicy())
     (tmp_path / "model.pt").write_bytes(b"")
-    args = parse("--max-steps", "12")
+    args = parse("--max-steps", "12", "--method", "pi0")
     args.policy, args.out, args.routing_out = (
         tmp_path / name for name in ("model.pt", "e.parquet", "r.parquet")
     )

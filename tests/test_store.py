@@ -108,7 +108,7 @@ def test_corrupt_parquet_is_reported(tmp_path):
     frames, episodes = synthetic_tables()
     write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     (tmp_path / "s" / DATA_FILE).write_bytes(b"not parquet")
-    with pytest.raises(StoreError, match="unreadable Parquet"):
+    with pytest.raises(StoreError, match=r"s/data/chunk-000/file-000.parquet is not a readable Parquet file"):
         read_store(tmp_path / "s")
 
 

@@ -333,3 +333,29 @@ def test_a_work_dir_run_resumes_after_a_kill_and_only_then_fills_out(world, monk
     pretrain(other, "--overwrite")
     assert "settings differ in train.steps; starting over" in capsys.readouterr().err
     assert load_checkpoint(out / "model.pt")["step"] == 4 and not work.exists()
+
+
+def test_an_input_error_leaves_no_out_and_overwrite_keeps_inputs_safe(world):
+    root = world["root"]
+    out = root / "bad_input"
+    with pytest.raises(Exception, match="store .*nowhere: meta/info.json is missing"):
+        run(world["config"], "pretrain", "pi0", out, [root / "nowhere"])
+    assert not out.exists()  # so a plain rerun is not told "already exists"
+    init = root / "pre0" / "model.pt"
+    with pytest.raises(ValueError, match="holds the labels of the store"):  # found while loading the data
+        run(world["config"], "finetune", "pi0", out, world["demos"], world["labels"][::-1], init)
+    assert not out.exists()
+    inside = root / "holds_init"
+    run(world["config"], "pretrain", "pi0", inside, world["demos"])
+    with pytest.raises(ValueError, match="refuses to replace .*holds_init: it holds .*model.pt, an input"):
+        run(
+            world["config"],
+            "finetune",
+            "pi0",
+            inside,
+            world["demos"],
+            world["labels"],
+            inside / "model.pt",
+            "--overwrite",
+        )
+    assert (inside / "model.pt").exists()

@@ -52,6 +52,8 @@ def store_fingerprint(root: Path) -> str:
     """Content hash of a store's metadata (info + episodes), for context-cache keys."""
     digest = hashlib.sha256()
     for part in (INFO_FILE, EPISODES_FILE):
+        if not (Path(root) / part).is_file():
+            raise FileNotFoundError(f"store {root}: {part} is missing (not a demo store, or not there)")
         digest.update((Path(root) / part).read_bytes())
     return digest.hexdigest()[:16]
 

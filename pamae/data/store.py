@@ -444,6 +444,14 @@ def read_info(root: Path) -> dict:
     return info
 
 
+def read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """pq.read_table with the file named in the error (pyarrow's own says '<Buffer>')."""
+    try:
+        return pq.read_table(path, columns=columns)
+    except (pa.ArrowException, OSError) as err:
+        raise StoreError(f"{path} is not a readable Parquet file: {err}") from None
+
+
 def read_store(root: Path, columns: list[str] | None = None) -> Store:
     """Open a store, checking that every part exists and agrees with meta/info.json."""
     root = Path(root)
@@ -456,12 +464,9 @@ def read_store(root: Path, columns: list[str] | None = None) -> Store:
                 hint = f" ({LEGACY_EPISODES_FILE} marks a store of the older layout: collect it again)"
             raise StoreError(f"store {root} is incomplete: {part} is missing{hint}")
     info = read_info(root)
-    try:
-        episodes = pq.read_table(root / EPISODES_FILE).to_pandas()
-        tasks = pq.read_table(root / TASKS_FILE).to_pandas()
-        table = pq.read_table(root / DATA_FILE, columns=columns)
-    except (pa.ArrowInvalid, OSError) as err:
-        raise StoreError(f"store {root} has an unreadable Parquet file: {err}") from None
+    episodes = read_parquet(root / EPISODES_FILE).to_pandas()
+    tasks = read_parquet(root / TASKS_FILE).to_pandas()
+    table = read_parquet(root / DATA_FILE, columns=columns)
     check_frame_values(table, root / DATA_FILE)
     for key in IMAGE_KEYS:
         if key in table.column_names:
