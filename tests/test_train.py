@@ -345,6 +345,22 @@ def test_an_input_error_leaves_no_out_and_overwrite_keeps_inputs_safe(world):
     with pytest.raises(ValueError, match="holds the labels of the store"):  # found while loading the data
         run(world["config"], "finetune", "pi0", out, world["demos"], world["labels"][::-1], init)
     assert not out.exists()
+    finished = root / "ft_guarded"  # a finished run, replaced only by a run that gets to its end
+    finetune(world, "pi0", finished)
+    before = {path: path.read_bytes() for path in finished.rglob("*") if path.is_file()}
+    with pytest.raises(ValueError, match="holds the labels of the store"):
+        run(
+            world["config"],
+            "finetune",
+            "pi0",
+            finished,
+            world["demos"],
+            world["labels"][::-1],
+            init,
+            "--overwrite",
+        )
+    assert {path: path.read_bytes() for path in finished.rglob("*") if path.is_file()} == before
+    assert not (root / ".ft_guarded.partial").exists()
     inside = root / "holds_init"
     run(world["config"], "pretrain", "pi0", inside, world["demos"])
     with pytest.raises(ValueError, match="refuses to replace .*holds_init: it holds .*model.pt, an input"):
