@@ -15,11 +15,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
 
 from pamae.data.labels import check_labels  # noqa: E402
 from pamae.data.render import restore_episode  # noqa: E402
-from pamae.data.store import atomic_file, read_store  # noqa: E402
+from pamae.data.store import atomic_file, read_parquet, read_store  # noqa: E402
 from pamae.sim import robosuite  # noqa: E402
 
 
@@ -38,7 +37,7 @@ def task_row(demos: Path, labels_file: Path, size: int, episode_index: int = 0) 
 
     store = read_store(demos)
     check_labels(labels_file, demos)
-    labels = pq.read_table(labels_file).to_pandas()
+    labels = read_parquet(labels_file).to_pandas()
     phases = labels[labels["episode_index"] == episode_index]["phase"].to_numpy()
     episode = store.episodes.iloc[episode_index]
     states = store.episode_frames(episode_index)["sim_state"].to_numpy()

@@ -6,10 +6,9 @@ import argparse
 from pathlib import Path
 
 import pandas as pd
-import pyarrow.parquet as pq
 
 from pamae.data.labels import PHASES, check_labels, expert_agreement
-from pamae.data.store import atomic_file, read_store
+from pamae.data.store import atomic_file, read_parquet, read_store
 
 
 def summarize_task(demos: Path, labels_file: Path) -> dict:
@@ -18,7 +17,7 @@ def summarize_task(demos: Path, labels_file: Path) -> dict:
 
     store = read_store(demos, columns=["episode_index", "frame_index"])
     check_labels(labels_file, demos)
-    labels = pq.read_table(labels_file).to_pandas()
+    labels = read_parquet(labels_file).to_pandas()
     if len(labels) != len(store.frames):
         raise ValueError(f"{labels_file} has {len(labels)} rows but {demos} has {len(store.frames)} frames")
     task_id = store.info["task"]
