@@ -139,3 +139,14 @@ def run_train(*args, **kwargs) -> None:
     import pamae.train as train
 
     train.run(train_args(*args, **kwargs))
+
+
+def tiny_checkpoints(root: Path, methods: tuple[str, ...]) -> dict[str, Path]:
+    """model.pt of a 2-step pi0 pretraining on one 32 px store and of `methods` fine-tuned
+    from it for 2 steps: real checkpoints, small enough for evaluation tests."""
+    demos, labels = make_stores(root, count=1, image_size=32)
+    config = tiny_config(root / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2)
+    run_train(config, "pretrain", "pi0", root / "pi0", demos)
+    for method in methods:
+        run_train(config, "finetune", method, root / method, demos, labels, root / "pi0" / "model.pt")
+    return {method: root / method / "model.pt" for method in ("pi0", *methods)}

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
-from _policy_data import make_stores, run_train, tiny_config
+from _policy_data import tiny_checkpoints
 
 import pamae.eval
 from pamae.controls import NOISE_STREAM
@@ -280,13 +280,7 @@ def test_eval_command_records_noise_and_forced_experts(tmp_path, monkeypatch, fo
 @pytest.fixture(scope="module")
 def tiny_policies(tmp_path_factory):
     """Checkpoints of three method kinds with tiny, briefly trained weights (32 px images)."""
-    root = tmp_path_factory.mktemp("eval_policies")
-    demos, labels = make_stores(root, count=1, image_size=32)
-    config = tiny_config(root / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2)
-    run_train(config, "pretrain", "pi0", root / "pi0", demos)
-    for method in ("pamae_pi0", "progressvla"):
-        run_train(config, "finetune", method, root / method, demos, labels, root / "pi0" / "model.pt")
-    return {method: root / method / "model.pt" for method in ("pi0", "pamae_pi0", "progressvla")}
+    return tiny_checkpoints(tmp_path_factory.mktemp("eval_policies"), ("pamae_pi0", "progressvla"))
 
 
 @pytest.mark.parametrize("method", ["pi0", "pamae_pi0", "progressvla"])

@@ -5,7 +5,7 @@ import json
 import imageio.v2 as imageio
 import pandas as pd
 import pytest
-from _policy_data import make_stores, run_train, tiny_config
+from _policy_data import tiny_checkpoints
 
 from pamae.cli import main
 
@@ -19,11 +19,7 @@ SIZE = 48
 def evaluated(tmp_path_factory):
     """A tiny PAMAE checkpoint (32 px observations) and its `pamae eval` tables for 2 trials."""
     root = tmp_path_factory.mktemp("video")
-    demos, labels = make_stores(root, count=1, image_size=32)
-    config = tiny_config(root / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2)
-    run_train(config, "pretrain", "pi0", root / "pi0", demos)
-    run_train(config, "finetune", "pamae_pi0", root / "pamae", demos, labels, root / "pi0" / "model.pt")
-    policy, episodes = root / "pamae" / "model.pt", root / "eval" / f"{TASK}.parquet"
+    policy, episodes = tiny_checkpoints(root, ("pamae_pi0",))["pamae_pi0"], root / "eval" / f"{TASK}.parquet"
     argv = ["eval", "--policy", str(policy), "--method", "pamae_pi0", "--task", TASK, "--seed", "1"]
     argv += ["--trials", "2", "--eval-seed-start", "4000", "--batch", "2", *TRIAL, "--out", str(episodes)]
     assert main([*argv, "--routing-out", str(episodes.with_suffix(".routing.parquet"))]) == 0

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pamae.physics import mj_data, warning_counts
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.expert import ScriptedExpert
 from pamae.tasks.model_xml import checked_model_xml
@@ -50,7 +51,7 @@ def restore_scene(
 
 def mujoco_warning_count(env: PamaeTask) -> int:
     """Total MuJoCo warnings raised so far in this sim (contact overflow, bad qacc, ...)."""
-    return int(sum(w.number for w in env.sim.data._data.warning))
+    return int(warning_counts(mj_data(env.sim)).sum())
 
 
 def run_expert_episode(
