@@ -218,3 +218,21 @@ methods:
 # camera side in the video (the policy still observes at the scale's image size); fps 20 = real
 # time at the 20 Hz control rate. Without this block there are no videos.
 videos: {methods: [pi0, pamae_pi0], size: 128, fps: 20}
+
+# The paper's tables (`pamae report`): the methods each shows, in this order, under these names
+# (method: label). The routing analysis and the expert-usage figure cover every method of kind
+# pamae, in `methods:` order.
+report:
+  table1:                   # Table I: one row per method
+    pi0: pi0
+    pi0_labeled: pi0 (labeled)
+    pi05: pi0.5
+    progressvla: ProgressVLA
+    pamae_pi0: PAMAE(pi0)
+    pamae_pi05: PAMAE(pi0.5)
+  table2:                   # Table II: one column per method (the ablations between Base and Full)
+    pi0: Base
+    pamae_pi0_no_s1: "-S1"
+    pamae_pi0_no_route: "-R"
+    pamae_pi0_no_phase: "-P"
+    pamae_pi0: Full

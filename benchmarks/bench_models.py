@@ -20,13 +20,13 @@ import time
 import torch
 
 from pamae.config import load_config
-from pamae.models.config import ACTION_DIM, BACKBONES, NUM_PHASES, STATE_DIM, MethodConfig, ModelConfig
-from pamae.models.context import ContextCache
+from pamae.features import PHI_DIM
+from pamae.models.config import ACTION_DIM, BACKBONES, NUM_PHASES, STATE_DIM, ModelConfig
+from pamae.models.methods import MethodConfig
 from pamae.models.normalize import Normalizer
-from pamae.models.objective import draw_noise, finetune_loss, pretrain_loss
-from pamae.models.phase import PHI_DIM
-from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA
+from pamae.training.context import ContextCache
+from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
 
 VOCAB = 64
 
@@ -109,7 +109,7 @@ def latency(config: dict, scale: str, repeats: int) -> None:
             chunk_functions(all_experts, x, noise)[1],
         ]
         df, da, pf, pa, aa = paired_best(fns, repeats)
-        k, m = pamae.method.top_k, pamae.method.experts
+        k, m = pamae.method.params.top_k, pamae.method.params.experts
         print(
             f"  {backbone:5s} full chunk: dense {df * 1e3:6.2f}  PAMAE {pf * 1e3:6.2f}  ratio {pf / df:.2f}x"
         )
@@ -181,7 +181,7 @@ def finetune_rate(config: dict, scale: str, name: str, repeats: int, n_frames: i
     cur = torch.randint(1, n_frames - 1, (b,), generator=g)
     pair = {"prev": fake_frames(cur - 1, cfg.horizon, g), "cur": fake_frames(cur, cfg.horizon, g)}
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad])
-    weights, norm = loss_weights(method, 50, 100), identity_normalizer()
+    weights, norm = method.loss_weights(50, 100), identity_normalizer()
 
     def step():
         noise = draw_noise(b, cfg.horizon, ACTION_DIM, torch.Generator().manual_seed(0))

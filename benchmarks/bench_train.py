@@ -42,33 +42,35 @@ import torch.optim.optimizer as optimizer_hooks
 import yaml
 
 import pamae.data.dataset as dataset_module
-import pamae.models.context as context_module
 import pamae.train as train
+import pamae.training.context as context_module
+import pamae.training.loop as loop
+import pamae.training.setup as setup_module
 from pamae.config import DEFAULT_CONFIG, load_config
-from pamae.models.config import MethodConfig
+from pamae.models.methods import MethodConfig
 
 RATE = re.compile(r"^(pretrain|finetune) \S+: ([0-9.]+) frames/s$", re.MULTILINE)
 # (owner, attribute, label): what train.py calls, timed under a label
 TIMED = [
-    (train, "setup_pretrain", "setup"),
-    (train, "setup_finetune", "setup"),
+    (loop, "setup_pretrain", "setup"),
+    (loop, "setup_finetune", "setup"),
     (dataset_module.DemoData, "__init__", "read stores"),
     (dataset_module, "decode_images", "decode PNG"),
-    (train, "build_cache", "context cache"),
-    (train, "compute_contexts", "compute"),
-    (train, "load_cache", "load"),
+    (setup_module, "build_cache", "context cache"),
+    (setup_module, "compute_contexts", "compute"),
+    (setup_module, "load_cache", "load"),
     (dataset_module.FrameDataset, "__getitems__", "batch"),
     (dataset_module.PairDataset, "__getitems__", "batch"),
     (context_module.ContextCache, "__call__", "context"),
     (context_module.LiveContext, "__call__", "context"),
-    (train, "pretrain_loss", "forward"),
-    (train, "finetune_loss", "forward"),
+    (loop, "pretrain_loss", "forward"),
+    (loop, "finetune_loss", "forward"),
     (torch.Tensor, "backward", "backward"),
     (torch.nn.utils, "clip_grad_norm_", "grad clip"),
-    (train, "frame_losses", "validation"),
-    (train, "frame_table", "validation table"),
-    (train, "save_checkpoint", "checkpoint"),
-    (train, "write_pretrain_cache", "pretrain cache"),
+    (loop, "frame_losses", "validation"),
+    (loop, "frame_table", "validation table"),
+    (loop, "save_checkpoint", "checkpoint"),
+    (loop, "write_pretrain_cache", "pretrain cache"),
 ]
 STEP_PARTS = ("batch", "context", "forward", "backward", "grad clip", "optimizer")
 

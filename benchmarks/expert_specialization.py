@@ -7,7 +7,7 @@ On the held-out validation frames of the fine-tuning demos (the same frames, noi
 the run's validation.csv), for a fine-tuned PAMAE checkpoint and, with --init, the upcycled
 model it started from:
 1. expert divergence: mean pairwise distance of the M experts' velocities, relative to their
-   norm (pamae.models.pamae.expert_divergence); 0 means interchangeable experts;
+   norm (pamae.models.methods.pamae.expert_divergence); 0 means interchangeable experts;
 2. val_fm (the mean of the task means, as validation.csv's `all`) with the router's own top-k
    choice, and with the router forced, frame by frame, to
    the experts of the frame's own labelled phase y ({2y, 2y+1, 2y+2 mod M}) or of another
@@ -26,11 +26,11 @@ import torch
 from pamae.data.dataset import DemoData, FrameDataset, store_fingerprint
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
-from pamae.models.context import backbone_digest, cache_file, load_cache
 from pamae.models.flow import interpolate
-from pamae.models.pamae import PamaeExpert, expert_divergence
+from pamae.models.methods.pamae import PamaeExpert, expert_divergence
 from pamae.models.vla import VLA, load_pretrained
-from pamae.train import stream_seed
+from pamae.training.context import backbone_digest, cache_file, load_cache
+from pamae.training.streams import stream_seed
 from pamae.validation import ValidationSet, frame_losses
 
 PHASES = 3
@@ -107,10 +107,10 @@ def main() -> None:
     phases = data.phase[vset.index]
     rows = [("fine-tuned", measure(model, dataset, vset, contexts, normalizer, phases))]
     if args.init is not None:  # the same model at step 0: upcycled from the pretrained dense expert
-        torch.manual_seed(int(ckpt["seed"]))  # the router's and heads' init, as train.py draws it
+        torch.manual_seed(int(ckpt["seed"]))  # the router's and heads' init, as pamae train draws it
         start = VLA(model.method, model.cfg, len(tokenizer))
-        generator = torch.Generator().manual_seed(stream_seed(int(ckpt["seed"]), 3, 0))  # as train.py
-        load_pretrained(start, load_checkpoint(args.init)["model"], start.method.upcycle_noise, generator)
+        generator = torch.Generator().manual_seed(stream_seed(int(ckpt["seed"]), 3, 0))  # as pamae train
+        load_pretrained(start, load_checkpoint(args.init)["model"], generator)
         start.phi_mean.copy_(model.phi_mean)
         start.phi_std.copy_(model.phi_std)
         rows.insert(0, ("upcycled start", measure(start, dataset, vset, contexts, normalizer, phases)))

@@ -2,6 +2,9 @@
 
 Each step lives in its own module exposing `add_arguments(parser)` and `run(args)`; the module
 is imported only when its subcommand runs, so `pamae label` does not pay for importing torch.
+Every step takes `--config FILE --scale NAME` and reads its settings from that config
+(pamae.config.add_config_arguments / step_config); its other flags are the job's own (task,
+method, seed, paths) or override one setting each.
 """
 
 from __future__ import annotations

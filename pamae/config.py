@@ -1,12 +1,18 @@
 """Load and validate config.yaml against the JSON schema the Snakefile uses too.
 
-Every CLI step accepts `--config FILE --scale NAME`, so each step runs the same way with or
-without Snakemake. Validation errors name the offending key path, e.g.
-`config.yaml: scales.cpu.data.image_size: 'big' is not of type 'integer'`.
+Every `pamae` step takes `--config FILE --scale NAME` (add_config_arguments) and reads its
+settings from that config (step_config), so each step runs the same way with or without
+Snakemake; a step's flags only override single settings. Validation fills in the schema's
+defaults, the one place a default is written down. Validation errors name the offending key
+path, e.g. `config.yaml: scales.cpu.data.image_size: 'big' is not of type 'integer'`.
 """
 
 from __future__ import annotations
 
+import argparse
+import copy
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,10 +34,28 @@ def _key_path(error: jsonschema.ValidationError) -> str:
     return ".".join(str(part) for part in error.absolute_path) or "<top level>"
 
 
+def _filling_defaults(validator_class):
+    """`validator_class` that also sets each absent property that has a `default` in the schema."""
+    check_properties = validator_class.VALIDATORS["properties"]
+
+    def properties(validator, properties, instance, schema):
+        if isinstance(instance, dict):
+            for name, subschema in properties.items():
+                if isinstance(subschema, dict) and "default" in subschema:
+                    instance.setdefault(name, copy.deepcopy(subschema["default"]))
+        yield from check_properties(validator, properties, instance, schema)
+
+    return jsonschema.validators.extend(validator_class, {"properties": properties})
+
+
+DefaultsValidator = _filling_defaults(jsonschema.Draft202012Validator)
+
+
 def validate_config(config: dict, source: str = "config") -> None:
-    """Raise ConfigError naming every offending key (unknown keys, wrong types, bad values)."""
+    """Fill in the schema's defaults (in place), then raise ConfigError naming every offending
+    key (unknown keys, wrong types, bad values)."""
     schema = yaml.safe_load(SCHEMA_FILE.read_text())
-    validator = jsonschema.Draft202012Validator(schema)
+    validator = DefaultsValidator(schema)
     errors = sorted(validator.iter_errors(config), key=lambda e: list(map(str, e.absolute_path)))
     if errors:
         lines = [f"{source}: {_key_path(e)}: {e.message}" for e in errors]
@@ -39,6 +63,14 @@ def validate_config(config: dict, source: str = "config") -> None:
     if config["scale"] not in config["scales"]:
         defined = ", ".join(config["scales"])
         raise ConfigError(f"{source}: scale: unknown scale {config['scale']!r}; defined scales: {defined}")
+    for key, names in (
+        ("report.table1", config["report"]["table1"]),
+        ("report.table2", config["report"]["table2"]),
+        ("videos.methods", config["videos"]["methods"]),
+    ):
+        for name in names:
+            if name not in config["methods"]:
+                raise ConfigError(f"{source}: {key}: {name!r} is not a method of `methods:`")
     trained = trained_methods(config)
     for name, entry in config["methods"].items():
         if is_control(config, name) and entry["of"] not in trained:
@@ -95,6 +127,9 @@ def load_config(path: str | Path = DEFAULT_CONFIG, scale: str | None = None) -> 
         raise ConfigError(f"{path}: expected a mapping at the top level")
     if scale is not None:
         config["scale"] = scale
+    elif "scale" not in config:
+        defined = ", ".join(config.get("scales") or {})
+        raise ConfigError(f"{path}: scale: not set; pass --scale NAME (defined scales: {defined})")
     validate_config(config, source=str(path))
     return config
 
@@ -102,3 +137,79 @@ def load_config(path: str | Path = DEFAULT_CONFIG, scale: str | None = None) -> 
 def scale_settings(config: dict) -> dict[str, Any]:
     """The settings block of the selected scale."""
     return config["scales"][config["scale"]]
+
+
+def methods_of_kind(config: dict, kind: str) -> list[str]:
+    """The methods of `kind` (e.g. pamae: the PAMAE variants), in `methods:` order."""
+    return [name for name, entry in config["methods"].items() if entry["kind"] == kind]
+
+
+# ----- the settings of a step ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A setting a step reads from the config, at the dotted `key` (`scale.` is the selected
+    scale's block, scales.<S>.), unless its flag gives another value. `type` parses the flag
+    and converts the config's value too, so both give the step the same type."""
+
+    key: str
+    type: Callable[[Any], Any]
+    help: str
+
+    def path(self, scale: str = "<S>") -> str:
+        """The key as written in config.yaml, e.g. scales.cpu.eval.trials."""
+        head, _, rest = self.key.partition(".")
+        return f"scales.{scale}.{rest}" if head == "scale" else self.key
+
+
+# settings that several steps share
+RANDOMIZATION = Setting(
+    "scale.data.randomization", float, "task randomization factor in (0, 1], 1 = the full task"
+)
+
+
+def add_config_arguments(
+    parser: argparse.ArgumentParser, settings: Mapping[str, Setting] | None = None
+) -> None:
+    """`--config FILE --scale NAME`, and for each of `settings` an optional flag that overrides
+    the config's value (default None: take the config's)."""
+    parser.add_argument(
+        "--config", type=Path, default=DEFAULT_CONFIG, help="config file (default config.yaml)"
+    )
+    parser.add_argument("--scale", default=None, help="scale in the config (default: its `scale`)")
+    for flag, setting in (settings or {}).items():
+        parser.add_argument(
+            flag, type=setting.type, default=None, help=f"{setting.help} (default: {setting.path()})"
+        )
+
+
+def dest(flag: str) -> str:
+    """The attribute argparse stores a flag in: --max-steps -> max_steps."""
+    return flag.removeprefix("--").replace("-", "_")
+
+
+def lookup(config: dict, setting: Setting, source: str | Path) -> Any:
+    """The config's value of `setting`: None where its last key is absent (an optional setting
+    left out, e.g. eval.batch), an error naming the file and key where a block above it is."""
+    parts = setting.path(config["scale"]).split(".")
+    node = config
+    for depth, part in enumerate(parts[:-1]):
+        node = node.get(part)
+        if not isinstance(node, dict):
+            raise ConfigError(
+                f"{source}: {'.'.join(parts[: depth + 1])}: not set (needed for {setting.path()})"
+            )
+    value = node.get(parts[-1])
+    return None if value is None else setting.type(value)
+
+
+def step_config(args: argparse.Namespace, settings: Mapping[str, Setting] | None = None) -> tuple[dict, dict]:
+    """The validated config of --config/--scale, and each of `settings` by its attribute name:
+    the flag's value where one was given, else the config's."""
+    config = load_config(args.config, args.scale)
+    values = {}
+    for flag, setting in (settings or {}).items():
+        given = getattr(args, dest(flag))
+        values[dest(flag)] = lookup(config, setting, args.config) if given is None else given
+    return config, values

@@ -14,8 +14,11 @@ Everything else is our own code and stops the job: an exception from the policy
 (`new_episode`, `predict_chunks`) is raised as PolicyError naming the task, seed, trials and
 env seeds, so a policy bug can never pass as a failed episode.
 
+Settings (trials, E, time limit, batch, eval_seed_start, randomization, the labeler's thresholds)
+come from the config's scale (`--config FILE --scale NAME`); each flag of SETTINGS overrides one.
 A positive control (pamae.controls) runs a trained policy with --action-noise SIGMA: N(0, SIGMA^2)
-on the arm dims of every executed action, from a generator of its own seeded by the env seed.
+on the arm dims of every executed action, from a generator of its own seeded by the env seed;
+SIGMA defaults to the config's methods.<method>.action_noise (0 for a method that is no control).
 --force-experts pins a PAMAE policy's routing to the given experts (an ablation of the router).
 
 Outputs (Parquet, written atomically):
@@ -47,12 +50,14 @@ from tqdm import tqdm
 # default (a thread per core) then only oversubscribes the cores. Set LP_NUM_THREADS to override.
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
+from pamae import controls  # noqa: E402
+from pamae.atomic import atomic_file  # noqa: E402
+from pamae.config import RANDOMIZATION, Setting, add_config_arguments, step_config  # noqa: E402
 from pamae.controls import ActionNoise  # noqa: E402
-from pamae.data.labels import add_threshold_arguments, phase_labels  # noqa: E402
-from pamae.data.store import atomic_file  # noqa: E402
+from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
 from pamae.device import add_device_arguments  # noqa: E402
 from pamae.physics import mj_data, physics_fault, warning_counts  # noqa: E402
-from pamae.tasks import add_randomization_argument, get_task, make_env  # noqa: E402
+from pamae.tasks import get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
 
 
@@ -319,9 +324,9 @@ def evaluate(
     eval_seed_start: int,
     execute: int,
     thresholds: dict,
+    randomization: float,
     show_progress: bool = True,
     max_steps: int | None = None,
-    randomization: float = 1.0,
     action_noise: float = 0.0,
     batch: int | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -385,38 +390,51 @@ def expert_ids(text: str) -> list[int]:
     return ids
 
 
+SETTINGS = {
+    "--trials": Setting("scale.eval.trials", int, "episodes to run"),
+    "--execute": Setting("scale.eval.execute", int, "actions executed per chunk (E)"),
+    "--max-steps": Setting("scale.eval.max_steps", int, "time limit per episode; null: the task's horizon"),
+    "--batch": Setting(
+        "scale.eval.batch",
+        int,
+        "trials run in lockstep, one policy call per re-plan for all of them; null: all",
+    ),
+    "--eval-seed-start": Setting("eval_seed_start", int, "first evaluation env seed"),
+    "--randomization": RANDOMIZATION,
+    **THRESHOLDS,
+}
+
+
+def method_action_noise(config: dict, method: str) -> float:
+    """The executed-action noise of `method`: a control's action_noise, 0 for any other method
+    and for a name that is not in `methods:` (a --force-experts variant)."""
+    return controls.action_noise(config, method) if method in config["methods"] else 0.0
+
+
+def add_action_noise_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="std of Gaussian noise on the arm dims of every executed action"
+        " (default: methods.<method>.action_noise of a positive control, else 0)",
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser, SETTINGS)
     parser.add_argument("--policy", type=Path, required=True, help="checkpoint written by `pamae train`")
     parser.add_argument("--method", required=True, help="method id written into the tables")
     parser.add_argument("--task", required=True, help="task id")
     parser.add_argument("--seed", type=int, required=True, help="training seed index (selects trial states)")
-    parser.add_argument("--trials", type=int, required=True, help="episodes to run")
-    parser.add_argument("--execute", type=int, required=True, help="actions executed per chunk (E)")
-    parser.add_argument("--eval-seed-start", type=int, required=True, help="first evaluation env seed")
-    add_threshold_arguments(parser)
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="time limit per episode (default: the task's horizon)"
-    )
-    add_randomization_argument(parser)
-    parser.add_argument(
-        "--action-noise",
-        type=float,
-        default=0.0,
-        metavar="SIGMA",
-        help="std of Gaussian noise on the arm dims of every executed action (positive control; default 0)",
-    )
+    add_action_noise_argument(parser)
     parser.add_argument(
         "--force-experts",
         type=expert_ids,
         default=None,
         metavar="IDS",
         help="comma-separated expert ids a PAMAE policy must use, e.g. 2,3,0 (default: its router's choice)",
-    )
-    parser.add_argument(
-        "--batch",
-        type=int,
-        default=None,
-        help="trials run in lockstep, one policy call per re-plan for all of them (default: all trials)",
     )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     add_device_arguments(parser)
@@ -433,6 +451,8 @@ def run(args: argparse.Namespace) -> None:
     from pamae.models.policy import load_policy
 
     torch.set_num_threads(args.threads)
+    config, settings = step_config(args, SETTINGS)
+    noise = method_action_noise(config, args.method) if args.action_noise is None else args.action_noise
     if not args.policy.is_file():
         raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
     for out in (args.out, args.routing_out):
@@ -441,25 +461,24 @@ def run(args: argparse.Namespace) -> None:
     policy = load_policy(
         args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
     )
-    if args.action_noise == 0 and not args.force_experts and args.method != policy.method.name:
+    if noise == 0 and not args.force_experts and args.method != policy.method.name:
         raise ValueError(
             f"--method {args.method}: {args.policy} is a {policy.method.name} checkpoint, whose rows "
             f"would be written as {args.method}; only a variant (--action-noise, --force-experts) "
             "takes another name"
         )
-    thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
     episodes, chunks = evaluate(
         policy,
         args.task,
         args.seed,
-        args.trials,
-        args.eval_seed_start,
-        args.execute,
-        thresholds,
-        max_steps=args.max_steps,
-        randomization=args.randomization,
-        action_noise=args.action_noise,
-        batch=args.batch,
+        settings["trials"],
+        settings["eval_seed_start"],
+        settings["execute"],
+        {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")},
+        settings["randomization"],
+        max_steps=settings["max_steps"],
+        action_noise=noise,
+        batch=settings["batch"],
     )
     episodes.insert(0, "method", args.method)
     episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))

@@ -2,7 +2,8 @@
 
 success.png          success rate per method and task with Wilson 95% intervals
 expert_usage.png     Fig. 1's heatmap: dominant-expert share over coarse phase and over
-                     normalized progress, for each PAMAE variant evaluated
+                     normalized progress, for each PAMAE variant evaluated (the config's
+                     methods of kind pamae, in `methods:` order)
 training_curves.png  fine-tuning loss (total and L_fm) per method, mean over seeds
 """
 
@@ -19,9 +20,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from pamae.data.store import atomic_file  # noqa: E402
+from pamae.atomic import atomic_file  # noqa: E402
+from pamae.config import add_config_arguments, methods_of_kind, step_config  # noqa: E402
 from pamae.metrics import usage_matrix  # noqa: E402
-from pamae.report import PAMAE_METHODS, TASK_COLUMNS, load_tables  # noqa: E402
+from pamae.report import TASK_COLUMNS, load_tables  # noqa: E402
 
 PROGRESS_BINS = 10
 
@@ -52,8 +54,8 @@ def success_figure(cells: pd.DataFrame, path: Path) -> None:
     save(fig, path)
 
 
-def usage_figure(chunks: pd.DataFrame, path: Path) -> None:
-    methods = [m for m in PAMAE_METHODS if m in set(chunks.get("method", []))]
+def usage_figure(chunks: pd.DataFrame, path: Path, pamae: list[str]) -> None:
+    methods = [m for m in pamae if m in set(chunks.get("method", []))]
     chunks = chunks[chunks["dominant_expert"] >= 0]
     if not methods or chunks.empty:
         fig, ax = plt.subplots(figsize=(4, 2))
@@ -115,6 +117,7 @@ def training_figure(loss_files: list[Path], path: Path) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # which methods are PAMAE variants
     parser.add_argument("--success", type=Path, required=True, help="reports/success.csv")
     parser.add_argument("--routing", type=Path, nargs="+", required=True, help="routing parquet files")
     parser.add_argument("--losses", type=Path, nargs="*", default=[], help="fine-tuning losses.csv files")
@@ -122,7 +125,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    config, _ = step_config(args)
     success_figure(pd.read_csv(args.success), args.out_dir / "success.png")
-    usage_figure(load_tables(args.routing), args.out_dir / "expert_usage.png")
+    usage_figure(
+        load_tables(args.routing), args.out_dir / "expert_usage.png", methods_of_kind(config, "pamae")
+    )
     training_figure(args.losses, args.out_dir / "training_curves.png")
     print(f"figures -> {args.out_dir}")

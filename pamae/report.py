@@ -1,7 +1,9 @@
 """`pamae report`: the paper's tables, our routing analysis and the comparison, from eval outputs.
 
 Nothing here is typed by hand: every number comes from the per-episode and per-chunk Parquet
-files that `pamae eval` wrote; the paper's own numbers are read from reports/paper/.
+files that `pamae eval` wrote; the paper's own numbers are read from reports/paper/. Which
+methods the tables show, in which order and under which names, is the config's `report:` block;
+the routing analysis covers the methods of kind pamae (Layout).
 
     table1.csv       Method x task success (%) + Avg., as the paper's Table I
     table2.csv       task x ablation success (%) + Avg., as the paper's Table II
@@ -26,7 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pamae.data.store import atomic_file
+from pamae.atomic import atomic_file
+from pamae.config import add_config_arguments, methods_of_kind, step_config
 from pamae.metrics import (
     mcnemar_exact,
     mean_run_length,
@@ -47,22 +50,6 @@ TASK_COLUMNS = {
     "shelf_insert": "S.I.",
     "cup_upright": "C.U.",
 }
-TABLE1_ROWS = {
-    "pi0": "pi0",
-    "pi0_labeled": "pi0 (labeled)",
-    "pi05": "pi0.5",
-    "progressvla": "ProgressVLA",
-    "pamae_pi0": "PAMAE(pi0)",
-    "pamae_pi05": "PAMAE(pi0.5)",
-}
-TABLE2_COLUMNS = {
-    "pi0": "Base",
-    "pamae_pi0_no_s1": "-S1",
-    "pamae_pi0_no_route": "-R",
-    "pamae_pi0_no_phase": "-P",
-    "pamae_pi0": "Full",
-}
-PAMAE_METHODS = ("pamae_pi0", "pamae_pi05", "pamae_pi0_no_s1", "pamae_pi0_no_route", "pamae_pi0_no_phase")
 EPISODE_KEYS = ["task", "seed", "trial"]  # trial states and flow noise are shared across methods
 BOOTSTRAP_SEED = 0
 ALPHA = 0.05  # two-sided significance level of every verdict (power 0.8 for the MDE)
@@ -86,6 +73,21 @@ CLAIM_COLUMNS = [
     "paper_difference",
 ]
 NOT_MEASURED = "not measured (a method is missing)"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What the report shows: Table I's rows and Table II's columns (method -> label, in order;
+    the config's report.table1 and report.table2) and the PAMAE variants of the routing table."""
+
+    table1: dict[str, str]
+    table2: dict[str, str]
+    pamae: tuple[str, ...]
+
+    @classmethod
+    def from_config(cls, config: dict) -> Layout:
+        report = config["report"]
+        return cls(dict(report["table1"]), dict(report["table2"]), tuple(methods_of_kind(config, "pamae")))
 
 
 @dataclass(frozen=True)
@@ -186,19 +188,19 @@ def percent_table(cells: pd.DataFrame, averages: pd.DataFrame, methods: dict[str
     return table.round(1)
 
 
-def table1(cells: pd.DataFrame, averages: pd.DataFrame) -> pd.DataFrame:
-    return percent_table(cells, averages, TABLE1_ROWS).rename_axis("Method").reset_index()
+def table1(cells: pd.DataFrame, averages: pd.DataFrame, rows: dict[str, str]) -> pd.DataFrame:
+    return percent_table(cells, averages, rows).rename_axis("Method").reset_index()
 
 
-def table2(cells: pd.DataFrame, averages: pd.DataFrame) -> pd.DataFrame:
-    wide = percent_table(cells, averages, TABLE2_COLUMNS).T
+def table2(cells: pd.DataFrame, averages: pd.DataFrame, columns: dict[str, str]) -> pd.DataFrame:
+    wide = percent_table(cells, averages, columns).T
     return wide.rename_axis("Task").reset_index()
 
 
-def routing_table(chunks: pd.DataFrame) -> pd.DataFrame:
+def routing_table(chunks: pd.DataFrame, methods: tuple[str, ...]) -> pd.DataFrame:
     """Run length, PCP, pair PCP and NMI per PAMAE variant, beside the phase-following oracle."""
     rows = []
-    for method in [m for m in PAMAE_METHODS if m in set(chunks["method"])]:
+    for method in [m for m in methods if m in set(chunks["method"])]:
         chosen = chunks[chunks["method"] == method].sort_values([*EPISODE_KEYS, "chunk"], kind="stable")
         episodes = [g for _, g in chosen.groupby(EPISODE_KEYS)]
         dominant, phase = chosen["dominant_expert"], chosen["phase"]
@@ -283,36 +285,42 @@ def verdict(result: Comparison | None, expected: float | None, control: bool = F
     return "not supported (the budget detects the claimed gain)"
 
 
-def largest_drop_claim(episodes: pd.DataFrame) -> Claim:
+# the paper's finding that -R hurts most, against the other two ablations
+NO_ROUTE, OTHER_ABLATIONS = "pamae_pi0_no_route", ("pamae_pi0_no_s1", "pamae_pi0_no_phase")
+
+
+def largest_drop_claim(episodes: pd.DataFrame, columns: dict[str, str]) -> Claim:
     """The claim that -R hurts most, tested like the others: the paired difference between the
-    other ablation with the lowest average and -R (a 1-point gap in the averages is no finding)."""
-    method_of = {name: method for method, name in TABLE2_COLUMNS.items()}
+    other ablation with the lowest average and -R (a 1-point gap in the averages is no finding).
+    The ablations are named by their Table II columns."""
     averages = {
-        name: method_average(episodes, method_of[name])
-        for name in ("-S1", "-P")
-        if (episodes["method"] == method_of[name]).any()
+        method: method_average(episodes, method)
+        for method in OTHER_ABLATIONS
+        if (episodes["method"] == method).any()
     }
+    drop = columns.get(NO_ROUTE, NO_ROUTE)
     if not averages:
-        return Claim("-R is the largest drop among the ablations", method_of["-S1"], method_of["-R"])
+        return Claim(f"{drop} is the largest drop among the ablations", OTHER_ABLATIONS[0], NO_ROUTE)
     runner_up = min(averages, key=averages.get)
     return Claim(
-        f"-R is the largest drop among the ablations ({runner_up}, the next lowest, minus -R)",
-        method_of[runner_up],
-        method_of["-R"],
+        f"{drop} is the largest drop among the ablations"
+        f" ({columns.get(runner_up, runner_up)}, the next lowest, minus {drop})",
+        runner_up,
+        NO_ROUTE,
     )
 
 
-def all_claims(episodes: pd.DataFrame) -> list[Claim]:
+def all_claims(episodes: pd.DataFrame, columns: dict[str, str]) -> list[Claim]:
     """The paper's claims, the largest-drop claim and the positive control, in report order."""
-    return [*PAPER_CLAIMS, largest_drop_claim(episodes), POSITIVE_CONTROL]
+    return [*PAPER_CLAIMS, largest_drop_claim(episodes, columns), POSITIVE_CONTROL]
 
 
-def paper_averages(paper_dir: Path) -> dict[str, float]:
+def paper_averages(paper_dir: Path, layout: Layout) -> dict[str, float]:
     """The paper's Avg. success (%) per method id, from its Table I and then Table II."""
     paper1 = pd.read_csv(paper_dir / "table1.csv").set_index("Method")["Avg."]
     paper2 = pd.read_csv(paper_dir / "table2.csv").set_index("Task").loc["Avg."]
-    averages = {method: float(paper1[name]) for method, name in TABLE1_ROWS.items() if name in paper1.index}
-    for method, name in TABLE2_COLUMNS.items():
+    averages = {method: float(paper1[name]) for method, name in layout.table1.items() if name in paper1.index}
+    for method, name in layout.table2.items():
         if name in paper2.index:
             averages.setdefault(method, float(paper2[name]))
     return averages
@@ -356,12 +364,12 @@ def claim_row(claim: Claim, result: Comparison | None, paper: dict[str, float]) 
     }
 
 
-def claims_table(episodes: pd.DataFrame, paper_dir: Path) -> pd.DataFrame:
+def claims_table(episodes: pd.DataFrame, paper_dir: Path, layout: Layout) -> pd.DataFrame:
     """claims.csv: one paired comparison per claim, with the paper's difference beside it."""
-    paper = paper_averages(paper_dir)
+    paper = paper_averages(paper_dir, layout)
     rows = [
         claim_row(claim, paired_comparison(episodes, claim.better, claim.worse), paper)
-        for claim in all_claims(episodes)
+        for claim in all_claims(episodes, layout.table2)
     ]
     return pd.DataFrame(rows, columns=CLAIM_COLUMNS).astype({"pairs": "Int64"})
 
@@ -450,6 +458,7 @@ def comparison_markdown(
     episodes: pd.DataFrame,
     paper_dir: Path,
     scale: str,
+    layout: Layout,
 ) -> str:
     paper1 = pd.read_csv(paper_dir / "table1.csv").set_index("Method")
     paper2 = pd.read_csv(paper_dir / "table2.csv").set_index("Task")
@@ -470,7 +479,7 @@ def comparison_markdown(
         "| Method | " + " | ".join(TASK_COLUMNS.values()) + " | Avg. (ours, trials 95% CI) | Avg. (paper) |",
         "|---|" + "---|" * (len(TASK_COLUMNS) + 2),
     ]
-    method_of = {v: k for k, v in TABLE1_ROWS.items()}
+    method_of = {v: k for k, v in layout.table1.items()}
     for _, row in ours1.iterrows():
         name = row["Method"]
         cells = [f"{row[c]:.1f} / {paper1.loc[name, c]:.1f}" for c in TASK_COLUMNS.values()]
@@ -512,20 +521,22 @@ def load_tables(files: list[Path]) -> pd.DataFrame:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # the tables' methods and labels, the scale's name for the headings
     parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode parquet files")
     parser.add_argument("--routing", type=Path, nargs="+", required=True, help="routing parquet files")
     parser.add_argument("--paper", type=Path, default=Path("reports/paper"), help="paper's numbers")
-    parser.add_argument("--scale", required=True, help="scale name for the headings")
     parser.add_argument("--out-dir", type=Path, default=Path("reports"), help="where tables go")
 
 
 def run(args: argparse.Namespace) -> None:
+    config, _ = step_config(args)
+    layout = Layout.from_config(config)
     episodes = load_tables(args.episodes)
     chunks = load_tables(args.routing)
     cells, averages = success_cells(episodes), method_averages(episodes)
-    ours1, ours2 = table1(cells, averages), table2(cells, averages)
-    routing = routing_table(chunks) if len(chunks) else pd.DataFrame()
-    claims = claims_table(episodes, args.paper)
+    ours1, ours2 = table1(cells, averages, layout.table1), table2(cells, averages, layout.table2)
+    routing = routing_table(chunks, layout.pamae) if len(chunks) else pd.DataFrame()
+    claims = claims_table(episodes, args.paper, layout)
     out = args.out_dir
     write_csv(ours1, out / "table1.csv")
     write_csv(ours2, out / "table2.csv")
@@ -534,7 +545,9 @@ def run(args: argparse.Namespace) -> None:
     write_csv(claims, out / "claims.csv")
     write_csv(routing, out / "routing.csv")
     write_text(
-        comparison_markdown(ours1, ours2, averages, routing, claims, episodes, args.paper, args.scale),
+        comparison_markdown(
+            ours1, ours2, averages, routing, claims, episodes, args.paper, config["scale"], layout
+        ),
         out / "comparison.md",
     )
     print(ours1.to_string(index=False))

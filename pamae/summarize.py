@@ -9,15 +9,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pamae.config import add_config_arguments, step_config
 from pamae.report import load_tables, success_cells, write_csv
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # reads no setting; a bad config or scale stops it all the same
     parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode parquet files")
     parser.add_argument("--out", type=Path, required=True, help="CSV file to write")
 
 
 def run(args: argparse.Namespace) -> None:
+    step_config(args)
     episodes = load_tables(args.episodes)
     if episodes.empty:
         raise ValueError(f"no episodes in {', '.join(map(str, args.episodes))}")

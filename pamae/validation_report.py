@@ -26,7 +26,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from pamae.data.store import atomic_file  # noqa: E402
+from pamae.atomic import atomic_file  # noqa: E402
+from pamae.config import add_config_arguments, step_config  # noqa: E402
 from pamae.metrics import BootstrapResult, stratified_bootstrap  # noqa: E402
 
 BOOTSTRAP_SEED = 0
@@ -115,12 +116,14 @@ def curve_figure(curves: pd.DataFrame, path: Path) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # reads no setting; a bad config or scale stops it all the same
     parser.add_argument("--runs", type=Path, nargs="+", required=True, help="fine-tuning run directories")
     parser.add_argument("--out", type=Path, required=True, help="validation.csv to write")
     parser.add_argument("--figure", type=Path, required=True, help="validation_curves.png to write")
 
 
 def run(args: argparse.Namespace) -> None:
+    step_config(args)
     tables = [run_tables(Path(run_dir)) for run_dir in args.runs]
     frames = pd.concat([t[0] for t in tables], ignore_index=True)
     curves = pd.concat([t[1] for t in tables], ignore_index=True)

@@ -5,9 +5,11 @@ policy's flow noise and a control's action noise are all keyed by it (pamae.eval
 replay runs that trial through `pamae.eval.run_episodes` itself, alone (results do not depend
 on the batch), with the policy observing at its own image size; a step hook records the sim
 state after the reset and after every executed step. The frames are then rendered from those
-states at --size by a separate env rebuilt from the trial's MJCF, as `pamae render` does, so
-the video size never touches the trial. Frames: steps + 1 (the initial state, then the state
-after each executed action), played at --fps (20 = the control rate, real time).
+states at videos.size by a separate env rebuilt from the trial's MJCF, as `pamae render` does,
+so the video size never touches the trial. Frames: steps + 1 (the initial state, then the state
+after each executed action), played at videos.fps (20 = the control rate, real time). The trial
+runs with the settings `pamae eval` reads (E, time limit, randomization, thresholds, a control's
+action noise), from the same config and scale; each flag of SETTINGS overrides one.
 
 Each frame: agentview | wrist side by side, and a band below with the step, the post-hoc phase
 label of that step (the labeler of `pamae eval`'s routing table, on the replayed trajectory),
@@ -41,9 +43,10 @@ import pandas as pd
 from PIL import Image, ImageDraw, ImageFont
 
 import pamae.eval as ev
-from pamae.data.labels import add_threshold_arguments, phase_labels
-from pamae.data.store import atomic_file
-from pamae.tasks import add_randomization_argument, get_task, make_env
+from pamae.atomic import atomic_file
+from pamae.config import Setting, add_config_arguments, step_config
+from pamae.data.labels import THRESHOLDS, phase_labels
+from pamae.tasks import get_task, make_env
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.rollout import restore_scene
 
@@ -92,8 +95,8 @@ def replay_trial(
     trial_seed: int,
     execute: int,
     thresholds: dict,
-    max_steps: int | None = None,
-    randomization: float = 1.0,
+    max_steps: int | None,
+    randomization: float,
     action_noise: float = 0.0,
     keys: dict | None = None,
 ) -> Replay:
@@ -288,10 +291,10 @@ def make_video(
     out: Path,
     execute: int,
     thresholds: dict,
-    size: int = 128,
-    fps: float = 20.0,
-    max_steps: int | None = None,
-    randomization: float = 1.0,
+    size: int,
+    fps: float,
+    max_steps: int | None,
+    randomization: float,
     action_noise: float = 0.0,
     record: pd.Series | None = None,
     routing: pd.DataFrame | None = None,
@@ -396,7 +399,16 @@ def pick(table: pd.DataFrame) -> dict[str, pd.Series | None]:
 
 
 # ----- command line ---------------------------------------------------------------------------
+# the trial is run with the settings of `pamae eval` (each flag overrides one, as in eval)
+SETTINGS = {
+    **{flag: ev.SETTINGS[flag] for flag in ("--execute", "--max-steps", "--randomization", *THRESHOLDS)},
+    "--size": Setting("videos.size", int, "video frame side per camera in pixels"),
+    "--fps": Setting("videos.fps", float, "frames per second (20: real time)"),
+}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser, SETTINGS)
     parser.add_argument(
         "--policy", type=Path, nargs="+", required=True, help="checkpoint(s); one per --episodes table"
     )
@@ -410,22 +422,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--pick", action="store_true", help="first success and first failure of the tables")
     parser.add_argument("--out", type=Path, help="MP4 to write (with --trial-seed)")
     parser.add_argument("--out-dir", type=Path, help="directory to write (with --pick)")
-    parser.add_argument(
-        "--execute", type=int, required=True, help="actions executed per chunk (E), as in eval"
-    )
-    add_threshold_arguments(parser)
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="time limit, as in eval (default: the task's)"
-    )
-    add_randomization_argument(parser)
-    parser.add_argument(
-        "--action-noise", type=float, default=0.0, metavar="SIGMA", help="as in eval (default 0)"
-    )
+    ev.add_action_noise_argument(parser)
     parser.add_argument("--force-experts", type=ev.expert_ids, default=None, metavar="IDS", help="as in eval")
-    parser.add_argument(
-        "--size", type=int, default=128, help="video frame side per camera in pixels (default 128)"
-    )
-    parser.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20: real time)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
 
 
@@ -435,6 +433,8 @@ def run(args: argparse.Namespace) -> None:
     from pamae.models.policy import load_policy
 
     torch.set_num_threads(args.threads)
+    config, settings = step_config(args, SETTINGS)
+    noise = ev.method_action_noise(config, args.method) if args.action_noise is None else args.action_noise
     get_task(args.task)
     if args.episodes and len(args.policy) != len(args.episodes):
         raise ValueError(
@@ -448,17 +448,18 @@ def run(args: argparse.Namespace) -> None:
         if not path.is_file():
             raise FileNotFoundError(f"policy checkpoint {path} does not exist")
     table = read_tables(args.episodes, args.task, args.method) if args.episodes else None
-    thresholds = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
+    thresholds = {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")}
 
     def video(record: pd.Series | None, trial_seed: int, out: Path) -> dict:
         index = 0 if record is None else int(record["table"])
         if record is not None:
-            check_record(record, args.action_noise, args.force_experts)
+            check_record(record, noise, args.force_experts)
         policy = load_policy(args.policy[index], force_experts=args.force_experts)
         routing = None if record is None else routing_beside(args.episodes[index])
         return make_video(
-            policy, args.method, args.task, trial_seed, out, args.execute, thresholds, args.size, args.fps,
-            args.max_steps, args.randomization, args.action_noise, record, routing,
+            policy, args.method, args.task, trial_seed, out, settings["execute"], thresholds,
+            settings["size"], settings["fps"], settings["max_steps"], settings["randomization"], noise,
+            record, routing,
         )  # fmt: skip
 
     if not args.pick:

@@ -18,7 +18,8 @@ from pamae.config import load_config
 from pamae.data.collect import collect
 from pamae.data.render import render_store
 from pamae.data.store import read_store
-from pamae.models.config import BACKBONES, KINDS, MethodConfig, ModelConfig
+from pamae.models.config import BACKBONES, ModelConfig
+from pamae.models.methods import KINDS, MethodConfig
 
 torch.set_num_threads(1)
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
@@ -76,9 +77,8 @@ def test_bench_models_prints_latency_and_throughput_of_every_method_kind(tmp_pat
             dense_ms, pamae_ms, ratio = map(float, match(rf"\s+{backbone}\s+{part}{pair}", line))
             assert dense_ms > 0 and pamae_ms > 0
             assert ratio == pytest.approx(pamae_ms / dense_ms, abs=0.01)
-        top_k = (
-            rf"\s+{backbone}\s+action gen: top-{pamae.top_k} sparse\s+{NUMBER}\s+all {pamae.experts} experts"
-        )
+        k, m = pamae.params.top_k, pamae.params.experts
+        top_k = rf"\s+{backbone}\s+action gen: top-{k} sparse\s+{NUMBER}\s+all {m} experts"
         sparse_ms, all_ms, ratio = map(float, match(rf"{top_k}\s+{NUMBER}\s+ratio {NUMBER}x", sparse))
         assert sparse_ms == pamae_ms and all_ms > 0  # the same PAMAE timing as the line above
         assert ratio == pytest.approx(sparse_ms / all_ms, abs=0.01)

@@ -119,3 +119,118 @@ def test_overlapping_seed_ranges_are_refused(tmp_path):
     path.write_text(yaml.safe_dump(config))
     with pytest.raises(ConfigError, match="eval_seed_start .* overlap"):
         load_config(path)
+
+
+# ----- defaults and the settings of a step ----------------------------------------------------
+
+
+def write(tmp_path, config: dict, name: str = "study.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def test_validation_fills_in_the_schemas_defaults(config):
+    bare = copy.deepcopy(config)
+    del bare["videos"], bare["scales"]["smoke"]["device"], bare["scales"]["smoke"]["data"]["randomization"]
+    validate_config(bare)
+    smoke = bare["scales"]["smoke"]
+    assert smoke["data"]["randomization"] == 1.0 and smoke["device"] == "auto"
+    assert smoke["train"]["processes"] == 1 and smoke["train"]["finetune"]["action_init"] == "pretrained"
+    assert smoke["eval"]["batch"] is None and bare["scales"]["paper"]["resources"]["default"]
+    assert bare["videos"] == {"methods": [], "size": 128, "fps": 20.0}
+    assert config["videos"]["methods"] and "processes" not in config["scales"]["smoke"]["train"]  # a copy
+
+
+def test_every_step_takes_config_and_scale():
+    import argparse
+    import importlib
+
+    from pamae.cli import COMMANDS
+
+    for name, (module, _) in COMMANDS.items():
+        parser = argparse.ArgumentParser()
+        importlib.import_module(module).add_arguments(parser)
+        options = {option for action in parser._actions for option in action.option_strings}
+        assert {"--config", "--scale"} <= options, name
+
+
+@pytest.fixture
+def checked(monkeypatch):
+    """`pamae check-expert` with its expert run replaced: the randomization it was given."""
+    import pamae.tasks.check
+
+    given = []
+
+    def check_expert(task_id, seeds, start, randomization):
+        given.append(randomization)
+        return {"task": task_id, "seeds": seeds, "successes": 0, "success_rate": 0.0, "mean_length": 0.0,
+                "max_length": 0, "mujoco_warnings": 0, "failures": [], "steps_per_s": 0.0}  # fmt: skip
+
+    monkeypatch.setattr(pamae.tasks.check, "check_expert", check_expert)
+    return given
+
+
+def test_a_step_reads_the_config_and_a_flag_overrides_it(config, tmp_path, checked):
+    from pamae.cli import main
+
+    study = copy.deepcopy(config)
+    study["scales"]["cpu"]["data"]["randomization"] = 0.25
+    path = write(tmp_path, study)
+    argv = ["check-expert", "--config", str(path), "--task", "lid_open", "--seeds", "1"]
+    assert main([*argv, "--scale", "cpu"]) == 0
+    assert main(argv) == 0  # --scale defaults to the config's own `scale:` (cpu)
+    assert main([*argv, "--scale", "smoke"]) == 0  # no randomization there: the schema's default
+    assert main([*argv, "--scale", "cpu", "--randomization", "0.5"]) == 0
+    assert checked == [0.25, 0.25, 1.0, 0.5]
+
+
+def test_an_unknown_or_missing_scale_names_the_file_and_the_key(config, tmp_path, checked, capsys):
+    from pamae.cli import main
+
+    path = write(tmp_path, config)
+    assert main(["check-expert", "--config", str(path), "--scale", "laptop", "--task", "lid_open"]) == 1
+    err = capsys.readouterr().err
+    assert f"{path}: scale: unknown scale 'laptop'; defined scales: smoke, cpu, paper" in err
+    unscaled = copy.deepcopy(config)
+    del unscaled["scale"]
+    path = write(tmp_path, unscaled, "unscaled.yaml")
+    assert main(["check-expert", "--config", str(path), "--task", "lid_open"]) == 1
+    err = capsys.readouterr().err
+    assert f"{path}: scale: not set; pass --scale NAME (defined scales: smoke, cpu, paper)" in err
+    assert checked == []
+
+
+def test_collect_reads_its_split_and_names_a_missing_one(config, tmp_path, monkeypatch, capsys):
+    import pamae.data.collect
+    from pamae.cli import main
+
+    calls = []
+    kept = {"expert": {"successes": 1, "attempts": 1}}
+    monkeypatch.setattr(pamae.data.collect, "collect", lambda *args, **kw: calls.append((args, kw)) or kept)
+    config = copy.deepcopy(config)
+    path = write(tmp_path, config)
+    argv = ["collect", "--config", str(path), "--scale", "cpu", "--task", "lid_open"]
+    argv += ["--out", str(tmp_path / "demos")]
+    for extra in ([], ["--split", "pretrain"], ["--split", "pretrain", "--episodes", "3"]):
+        assert main([*argv, *extra]) == 0
+    data = config["scales"]["cpu"]["data"]
+    factor = data["max_attempts_factor"]
+    (first, demos), (second, pretrain), (third, fewer) = calls
+    assert first[1:3] == (data["demos_per_task"], data["demo_seed_start"]) and demos["randomization"] == 0.1
+    assert first[4] == int(data["demos_per_task"] * factor)
+    assert second[1:3] == (data["pretrain"]["demos_per_task"], data["pretrain"]["demo_seed_start"])
+    assert pretrain["randomization"] == data["pretrain"]["randomization"]
+    assert third[1] == 3 and third[4] == int(3 * factor)
+    del config["scales"]["cpu"]["data"]["pretrain"]
+    path = write(tmp_path, config, "no_pretrain.yaml")
+    argv[2] = str(path)
+    assert main([*argv, "--split", "pretrain"]) == 1
+    assert f"{path}: scales.cpu.data.pretrain: not set" in capsys.readouterr().err
+
+
+def test_videos_must_name_methods(config):
+    bad = copy.deepcopy(config)
+    bad["videos"]["methods"] = ["pi0", "pi2"]
+    with pytest.raises(ConfigError, match=r"videos.methods: 'pi2' is not a method of `methods:`"):
+        validate_config(bad)

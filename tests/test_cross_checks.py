@@ -225,7 +225,8 @@ def eval_args(policy, out_dir, *extra):
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    argv = f"--policy {policy} --task drawer_cycle --seed 0 --trials 1 --execute 4 --eval-seed-start 900"
+    argv = f"--scale smoke --policy {policy} --task drawer_cycle --seed 0 --trials 1 --execute 4"
+    argv += " --eval-seed-start 900"
     argv += f" --delta-g 0.02 --delta-v 0.003 --delta-c 0.85 --max-steps 4 --out {out_dir}/e.parquet"
     argv += f" --routing-out {out_dir}/r.parquet"
     return parser.parse_args([*argv.split(), *extra])

@@ -13,7 +13,7 @@ from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.data.labels import write_labels
 from pamae.data.store import read_store, write_store
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.phase import episode_phi
+from pamae.features import episode_phi
 
 torch.set_num_threads(1)
 

@@ -7,9 +7,11 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from _policy_data import tiny_checkpoints
 
 import pamae.eval
+from pamae.config import DEFAULT_CONFIG
 from pamae.controls import NOISE_STREAM
 from pamae.eval import PolicyError, add_arguments, chunk_rows, evaluate, run, run_episode
 from pamae.models.config import STATE_DIM
@@ -18,6 +20,7 @@ from pamae.tasks import get_task, make_env
 
 TASK = "shelf_insert"
 THRESHOLDS = {"delta_g": 0.02, "delta_v": 0.003, "delta_c": 0.85}
+FULL = 1.0  # task randomization: the full ranges
 
 
 class StandIn:
@@ -113,6 +116,7 @@ def test_zero_policy_times_out_and_logs_every_chunk():
         eval_seed_start=500,
         execute=3,
         thresholds=THRESHOLDS,
+        randomization=FULL,
         show_progress=False,
         max_steps=horizon,
     )
@@ -128,15 +132,19 @@ def test_zero_policy_times_out_and_logs_every_chunk():
 
 
 def test_trial_states_are_paired_and_disjoint_from_demo_seeds():
-    a, _ = evaluate(ZeroPolicy(), TASK, 0, 2, 1_000_000, 4, THRESHOLDS, show_progress=False, max_steps=4)
-    b, _ = evaluate(ZeroPolicy(8), TASK, 0, 2, 1_000_000, 8, THRESHOLDS, show_progress=False, max_steps=8)
+    a, _ = evaluate(
+        ZeroPolicy(), TASK, 0, 2, 1_000_000, 4, THRESHOLDS, FULL, show_progress=False, max_steps=4
+    )
+    b, _ = evaluate(
+        ZeroPolicy(8), TASK, 0, 2, 1_000_000, 8, THRESHOLDS, FULL, show_progress=False, max_steps=8
+    )
     assert a["env_seed"].tolist() == b["env_seed"].tolist() == [1_000_000, 1_000_001]
 
 
 def test_a_policy_exception_stops_the_job_naming_task_and_trials():
     """Our code raising is a bug, not a failed episode (simulator failures: test_physics_faults)."""
     with pytest.raises(PolicyError) as raised:
-        evaluate(CrashingPolicy(), TASK, 0, 2, 700, 4, THRESHOLDS, show_progress=False, max_steps=12)
+        evaluate(CrashingPolicy(), TASK, 0, 2, 700, 4, THRESHOLDS, FULL, show_progress=False, max_steps=12)
     assert str(raised.value) == (
         f"eval {TASK} seed 0: policy raised on trial 0 (env seed 700, step 8), "
         "trial 1 (env seed 701, step 8): RuntimeError: simulated policy bug"
@@ -146,9 +154,9 @@ def test_a_policy_exception_stops_the_job_naming_task_and_trials():
 
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="--trials must be positive"):
-        evaluate(ZeroPolicy(), TASK, 0, 0, 0, 4, THRESHOLDS)
+        evaluate(ZeroPolicy(), TASK, 0, 0, 0, 4, THRESHOLDS, FULL)
     with pytest.raises(ValueError, match="unknown task 'nope'"):
-        evaluate(ZeroPolicy(), "nope", 0, 1, 0, 4, THRESHOLDS)
+        evaluate(ZeroPolicy(), "nope", 0, 1, 0, 4, THRESHOLDS, FULL)
 
 
 @pytest.fixture
@@ -181,8 +189,9 @@ def executed(monkeypatch):
 def noisy_run(sigma: float | None, trials: int = 2, seed: int = 1, start: int = 500):
     options = {} if sigma is None else {"action_noise": sigma}
     return evaluate(
-        RandomPolicy(), TASK, seed, trials, start, 4, THRESHOLDS, show_progress=False, max_steps=12, **options
-    )
+        RandomPolicy(), TASK, seed, trials, start, 4, THRESHOLDS, FULL, show_progress=False, max_steps=12,
+        **options,
+    )  # fmt: skip
 
 
 def test_zero_action_noise_changes_nothing(executed):
@@ -227,11 +236,11 @@ def test_a_trials_action_noise_does_not_depend_on_its_position(executed):
 
 def test_negative_action_noise_is_named():
     with pytest.raises(ValueError, match="--action-noise must be >= 0"):
-        evaluate(ZeroPolicy(), TASK, 0, 1, 0, 4, THRESHOLDS, action_noise=-0.1)
+        evaluate(ZeroPolicy(), TASK, 0, 1, 0, 4, THRESHOLDS, FULL, action_noise=-0.1)
 
 
 EVAL_ARGS = (
-    f"--policy model.pt --method pi0_noisy --task {TASK} --seed 0 --trials 1 --execute 4"
+    f"--scale smoke --policy model.pt --method pi0_noisy --task {TASK} --seed 0 --trials 1 --execute 4"
     " --eval-seed-start 900 --delta-g 0.02 --delta-v 0.003 --delta-c 0.85"
     " --out e.parquet --routing-out r.parquet"
 )
@@ -245,7 +254,7 @@ def parse(*extra: str) -> argparse.Namespace:
 
 def test_noise_and_forced_experts_arguments():
     args = parse()
-    assert args.action_noise == 0.0 and args.force_experts is None
+    assert args.action_noise is None and args.force_experts is None  # None: the config's
     args = parse("--action-noise", "0.3", "--force-experts", "2,3,0")
     assert args.action_noise == 0.3 and args.force_experts == [2, 3, 0]
     for bad in ("2,x", "1,-1"):
@@ -277,6 +286,47 @@ def test_eval_command_records_noise_and_forced_experts(tmp_path, monkeypatch, fo
     assert episodes["forced_experts"].tolist() == [forced or ""]
 
 
+def evaluated_with(tmp_path, monkeypatch, *extra: str) -> tuple[dict, pd.DataFrame]:
+    """`pamae eval` of a stand-in policy with EVAL_ARGS (less its settings) and `extra`: the
+    arguments evaluate() received and the episodes table written."""
+    import pamae.models.policy
+
+    monkeypatch.setattr(pamae.models.policy, "load_policy", lambda path, **kw: ZeroPolicy())
+    received = {}
+
+    def spy(*args, **kwargs):  # the module's own evaluate, with a short time limit
+        received.update(inspect.signature(evaluate).bind(*args, **kwargs).arguments)
+        return evaluate(*args, **{**kwargs, "max_steps": 4})
+
+    monkeypatch.setattr(pamae.eval, "evaluate", spy)
+    (tmp_path / "model.pt").write_bytes(b"")
+    argv = [f"--policy={tmp_path / 'model.pt'}", "--task", TASK, "--seed", "0", "--method", "pi0_noisy"]
+    argv += ["--out", str(tmp_path / "e.parquet"), "--routing-out", str(tmp_path / "r.parquet"), *extra]
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    run(parser.parse_args(argv))
+    return received, pd.read_parquet(tmp_path / "e.parquet")
+
+
+def test_eval_reads_its_settings_from_the_config_and_a_flag_overrides_one(tmp_path, monkeypatch):
+    config = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    config["scales"]["smoke"]["eval"].update(trials=3, execute=5, batch=2)
+    config["phase_labels"]["delta_g"] = 0.05
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    received, episodes = evaluated_with(tmp_path, monkeypatch, "--config", str(path), "--scale", "smoke")
+    assert received["trials"] == 3 and received["execute"] == 5 and received["batch"] == 2
+    assert received["eval_seed_start"] == config["eval_seed_start"] and received["max_steps"] == 48
+    assert received["randomization"] == 1.0  # the schema's default: smoke sets none
+    assert received["thresholds"] == {"delta_g": 0.05, "delta_v": 0.003, "delta_c": 0.85}
+    noise = config["methods"]["pi0_noisy"]["action_noise"]
+    assert received["action_noise"] == noise and episodes["action_noise"].tolist() == [noise] * 3
+    argv = ["--config", str(path), "--scale", "smoke", "--trials", "2", "--action-noise", "0", "--overwrite"]
+    received, episodes = evaluated_with(tmp_path, monkeypatch, *argv, "--force-experts", "0,1,2")
+    assert received["trials"] == 2 and received["execute"] == 5 and received["action_noise"] == 0.0
+    assert len(episodes) == 2
+
+
 @pytest.fixture(scope="module")
 def tiny_policies(tmp_path_factory):
     """Checkpoints of three method kinds with tiny, briefly trained weights (32 px images)."""
@@ -296,6 +346,7 @@ def test_batched_trials_equal_trials_run_one_at_a_time(tiny_policies, method):
             800,
             3,
             THRESHOLDS,
+            FULL,
             show_progress=False,
             max_steps=10,
             action_noise=0.05,
@@ -323,7 +374,7 @@ class BadActionForOneTrial(RandomPolicy):
 
 def test_a_failing_trial_does_not_stop_its_batch():
     episodes, _ = evaluate(
-        BadActionForOneTrial(), TASK, 0, 3, 900, 4, THRESHOLDS, show_progress=False, max_steps=8
+        BadActionForOneTrial(), TASK, 0, 3, 900, 4, THRESHOLDS, FULL, show_progress=False, max_steps=8
     )
     failed = episodes.set_index("env_seed")["failure"]
     assert failed[901].startswith("simulator: ValueError: ") and "expected a 7-D action, got 6" in failed[901]

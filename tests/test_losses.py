@@ -4,10 +4,11 @@ import math
 
 import pytest
 import torch
+from _methods import method_of
 
 from pamae.metrics import phase_conditioned_dominance_purity
-from pamae.models.config import MethodConfig
-from pamae.models.pamae import (
+from pamae.models.methods import MethodConfig
+from pamae.models.methods.pamae import (
     load_balance_loss,
     phase_loss,
     phase_priors,
@@ -15,8 +16,8 @@ from pamae.models.pamae import (
     smooth_loss,
     top_k_routing,
 )
-from pamae.models.progress import forward_model_loss, progress_loss
-from pamae.models.schedule import anneal_factor, loss_weights
+from pamae.models.methods.progress import forward_model_loss, progress_loss
+from pamae.models.methods.schedule import anneal_factor
 
 
 def test_phase_priors_for_six_experts():
@@ -50,8 +51,18 @@ def test_phase_priors_reject_masses_that_do_not_fit(experts, primary, secondary,
 
 def test_pamae_method_config_checks_the_prior_masses():
     with pytest.raises(ValueError, match="methods.bad: .*prior_primary=0.8"):
-        MethodConfig(name="bad", backbone="pi0", kind="pamae", prior_primary=0.8, prior_secondary=0.3)
-    MethodConfig(name="dense", backbone="pi0", kind="dense", experts=2)  # only PAMAE uses priors
+        method_of("pamae", name="bad", prior_primary=0.8, prior_secondary=0.3)
+
+
+def test_a_method_takes_exactly_its_kinds_parameters():
+    with pytest.raises(ValueError, match="methods.d: parameters of kind 'dense' are none; unknown experts"):
+        method_of("dense", name="d", experts=2)  # only PAMAE has experts
+    with pytest.raises(ValueError, match="methods.l: .*missing lambda_phase"):
+        MethodConfig.build(
+            "l", "pi0", "labeled", {"stage1_fraction": 0.2, "anneal_fraction": 0.3, "anneal_to": 0.1}
+        )
+    with pytest.raises(ValueError, match="methods.x.kind: unknown method kind 'moe'"):
+        MethodConfig.build("x", "pi0", "moe", {})
 
 
 def test_a_router_that_outputs_the_priors_has_pcp_one():
@@ -118,33 +129,37 @@ def pamae_method(**kwargs):
         lambda_lb=0.01,
     )
     values.update(kwargs)
-    return MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", **values)
+    return method_of("pamae", **values)
 
 
 def test_schedule_breakpoints():
     m = pamae_method()
     # Stage 1 = steps 0..19 of 100: L_fm + lambda_b1 L_lb only
-    assert loss_weights(m, 0, 100) == {"phase": 0.0, "route": 0.0, "smooth": 0.0, "lb": 0.001}
-    assert loss_weights(m, 19, 100)["route"] == 0.0
+    assert m.loss_weights(0, 100) == {"phase": 0.0, "route": 0.0, "smooth": 0.0, "lb": 0.001}
+    assert m.loss_weights(19, 100)["route"] == 0.0
     # Stage 2 starts at 20 with the full weights
-    assert loss_weights(m, 20, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
+    assert m.loss_weights(20, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
     # anneal begins after 70% of Stage 2: 20 + 0.7 * 80 = 76
-    assert loss_weights(m, 76, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
-    halfway = loss_weights(m, 88, 100)  # (88 - 76) / 24 = 0.5 -> factor 0.55
+    assert m.loss_weights(76, 100) == pytest.approx({"phase": 0.1, "route": 0.5, "smooth": 0.2, "lb": 0.01})
+    halfway = m.loss_weights(88, 100)  # (88 - 76) / 24 = 0.5 -> factor 0.55
     assert halfway == pytest.approx({"phase": 0.055, "route": 0.275, "smooth": 0.2, "lb": 0.0055})
     # at the end: 10% of the initial values; L_smooth unchanged
-    assert loss_weights(m, 100, 100) == pytest.approx(
+    assert m.loss_weights(100, 100) == pytest.approx(
         {"phase": 0.01, "route": 0.05, "smooth": 0.2, "lb": 0.001}
     )
 
 
 def test_schedule_without_stage_one_and_ablations():
     no_s1 = pamae_method(stage1_fraction=0.0)
-    assert loss_weights(no_s1, 0, 100)["route"] == 0.5
+    assert no_s1.loss_weights(0, 100)["route"] == 0.5
     assert anneal_factor(70, 0, 100, 0.3, 0.1) == 1.0 and anneal_factor(
         85, 0, 100, 0.3, 0.1
     ) == pytest.approx(0.55)
-    assert loss_weights(pamae_method(lambda_route=0.0), 50, 100)["route"] == 0.0
-    labeled = MethodConfig(name="l", backbone="pi0", kind="labeled", lambda_phase=0.1, stage1_fraction=0.2)
-    assert loss_weights(labeled, 10, 100)["phase"] == 0.0 and loss_weights(labeled, 30, 100)["phase"] == 0.1
-    assert loss_weights(MethodConfig(name="d", backbone="pi0", kind="dense"), 5, 10) == {}
+    assert pamae_method(lambda_route=0.0).loss_weights(50, 100)["route"] == 0.0
+    labeled = method_of("labeled", lambda_phase=0.1, stage1_fraction=0.2)
+    assert labeled.loss_weights(10, 100) == {"phase": 0.0} and labeled.loss_weights(30, 100) == {"phase": 0.1}
+    assert method_of("dense").loss_weights(5, 10) == {}
+    assert method_of("progress", lambda_progress=1.0, lambda_forward=0.5).loss_weights(5, 10) == {
+        "progress": 1.0,
+        "forward": 0.5,
+    }

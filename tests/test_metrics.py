@@ -38,6 +38,8 @@ def test_wilson_edges_stay_inside_unit_interval():
     assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(0, 20)[1] > 0.0
     assert wilson_interval(20, 20)[1] == 1.0 and wilson_interval(20, 20)[0] < 1.0
     assert wilson_interval(0, 0) == (0.0, 1.0)
+    for n in range(1, 201):  # exact at the ends for every n (the closed form rounds to +-1 ulp)
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
 
 
 def test_task_average_weighs_tasks_equally():

@@ -3,18 +3,20 @@
 import numpy as np
 import pytest
 import torch
+from _methods import method_of
 from _policy_data import TINY_MODEL
 
 from pamae.config import load_config
 from pamae.data.tokenizer import WordTokenizer
+from pamae.features import episode_phi, gripper_opening, length_t95, phi_step
 from pamae.models.backbone import Backbone
 from pamae.models.checkpoint import model_from_checkpoint
-from pamae.models.config import STATE_DIM, MethodConfig
+from pamae.models.config import STATE_DIM
 from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.layers import AdaRMSNorm, RMSNorm
+from pamae.models.methods import MethodConfig
+from pamae.models.methods.pamae import PamaeExpert
 from pamae.models.normalize import Normalizer, discretize, undiscretize
-from pamae.models.pamae import PamaeExpert
-from pamae.models.phase import episode_phi, gripper_opening, length_t95, phi_step
 from pamae.models.policy import Policy
 from pamae.models.summary import summary_rows
 from pamae.models.vla import PHI_STD_FLOOR, VLA, fit_phi_standardization, load_pretrained
@@ -168,7 +170,7 @@ def observation():
 
 
 def test_predict_chunk_pamae_reports_routing():
-    method = MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", experts=6, top_k=3)
+    method = method_of("pamae", experts=6, top_k=3)
     policy = Policy(fake_checkpoint(method))
     assert policy.needs_images
     policy.reset(seed=3)
@@ -196,7 +198,7 @@ def test_predict_chunk_pamae_reports_routing():
 
 @pytest.mark.parametrize("kind", ["dense", "labeled", "progress"])
 def test_predict_chunk_other_methods(kind):
-    method = MethodConfig(name=kind, backbone="pi0", kind=kind, guidance_scale=0.5)
+    method = method_of(kind, name=kind, **({"guidance_scale": 0.5} if kind == "progress" else {}))
     policy = Policy(fake_checkpoint(method))
     policy.reset(0)
     actions, routing = policy.predict_chunk(observation(), {"t": 0})
@@ -208,10 +210,10 @@ def test_predict_chunk_other_methods(kind):
 
 
 def test_progress_guidance_raises_predicted_progress():
-    from pamae.models.progress import ProgressExpert
+    from pamae.models.methods.progress import ProgressExpert
 
     torch.manual_seed(0)
-    expert = ProgressExpert("pi0", CFG)
+    expert = ProgressExpert("pi0", CFG, guidance_scale=0.0)
     context = torch.randn(3, 6, 16)
     cond = Conditioning(
         context,
@@ -233,7 +235,7 @@ def test_progress_guidance_raises_predicted_progress():
     assert (guided > plain).all()
 
 
-PAMAE = MethodConfig(name="pamae_pi0", backbone="pi0", kind="pamae", experts=6, top_k=3)
+PAMAE = method_of("pamae", experts=6, top_k=3)
 
 
 def synthetic_episode(n=30, seed=0):
@@ -299,7 +301,7 @@ def test_phi_standardization_travels_with_the_checkpoint():
     pretrain = VLA(MethodConfig.backbone_only("pi0"), CFG, 10)
     finetune = VLA(PAMAE, CFG, 10)
     fit_phi_standardization(finetune, phi)
-    load_pretrained(finetune, pretrain.state_dict(), 0.0, torch.Generator().manual_seed(0))
+    load_pretrained(finetune, pretrain.state_dict(), torch.Generator().manual_seed(0))
     torch.testing.assert_close(finetune.phi_mean, phi.mean(0))  # not overwritten by the identity
     torch.testing.assert_close(finetune.action.trunk.action_in.weight, pretrain.action.trunk.action_in.weight)
 
@@ -324,6 +326,6 @@ def test_policy_with_forced_experts():
     assert (routing["weights"][:, [0, 1, 4, 5]] == 0).all()
     with pytest.raises(ValueError, match=r"pamae_pi0.*\[0, 5\]"):
         Policy(fake_checkpoint(PAMAE), force_experts=[6])
-    dense = MethodConfig(name="pi0", backbone="pi0", kind="dense")
+    dense = method_of("dense")
     with pytest.raises(ValueError, match="PAMAE policy; method pi0 is kind 'dense'"):
         Policy(fake_checkpoint(dense), force_experts=[0])

@@ -3,7 +3,7 @@
 import mujoco
 import numpy as np
 import pytest
-from test_eval import TASK, THRESHOLDS, CrashingPolicy, ZeroPolicy, parse
+from test_eval import FULL, TASK, THRESHOLDS, CrashingPolicy, ZeroPolicy, parse
 
 import pamae.eval
 from pamae.eval import PolicyError, evaluate
@@ -77,7 +77,7 @@ def faults(monkeypatch):
 def test_a_blow_up_is_a_physics_failure_and_the_next_trial_on_its_env_is_clean(faults, value):
     faults[600] = (3, value)
     episodes, _ = evaluate(
-        ZeroPolicy(), TASK, 0, 2, 600, 4, THRESHOLDS, show_progress=False, max_steps=6, batch=1
+        ZeroPolicy(), TASK, 0, 2, 600, 4, THRESHOLDS, FULL, show_progress=False, max_steps=6, batch=1
     )
     blown, clean = episodes.to_dict("records")
     assert blown["failure"] == "physics: mjWARN_BADQVEL (Nan, Inf or huge value in QVEL at DOF 0), step 3"
@@ -87,7 +87,9 @@ def test_a_blow_up_is_a_physics_failure_and_the_next_trial_on_its_env_is_clean(f
 
 def test_a_scene_that_fails_to_reset_is_recorded_and_its_batch_runs_on(faults):
     faults[611] = (0, "reset")
-    episodes, _ = evaluate(ZeroPolicy(), TASK, 0, 2, 610, 4, THRESHOLDS, show_progress=False, max_steps=4)
+    episodes, _ = evaluate(
+        ZeroPolicy(), TASK, 0, 2, 610, 4, THRESHOLDS, FULL, show_progress=False, max_steps=4
+    )
     failed = episodes.set_index("env_seed")["failure"]
     assert failed[611].startswith("reset: RuntimeError: scene does not fit | ") and failed[610] == ""
     assert episodes.set_index("env_seed")["steps"].tolist() == [4, 0]
@@ -105,7 +107,7 @@ class NanAction(ZeroPolicy):
 
 def test_a_nan_action_is_a_physics_failure():
     episodes, chunks = evaluate(
-        NanAction(), TASK, 0, 1, 620, 4, THRESHOLDS, show_progress=False, max_steps=12
+        NanAction(), TASK, 0, 1, 620, 4, THRESHOLDS, FULL, show_progress=False, max_steps=12
     )
     (row,) = episodes.to_dict("records")
     assert row["failure"] == "physics: non-finite action (dims 0), step 4"
@@ -122,7 +124,7 @@ def test_a_policy_that_raises_at_its_reset_stops_the_job():
     with pytest.raises(
         PolicyError, match=rf"^eval {TASK} seed 1: policy raised on trial 0 \(env seed 632, step 0\)"
     ):
-        evaluate(CrashingNewEpisode(), TASK, 1, 2, 630, 4, THRESHOLDS, show_progress=False, max_steps=4)
+        evaluate(CrashingNewEpisode(), TASK, 1, 2, 630, 4, THRESHOLDS, FULL, show_progress=False, max_steps=4)
 
 
 def test_the_eval_command_fails_on_a_policy_exception(tmp_path, monkeypatch):

@@ -5,16 +5,16 @@ import argparse
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
-from pamae.config import REPO_ROOT
+from pamae.config import DEFAULT_CONFIG, REPO_ROOT, ConfigError, load_config
 from pamae.metrics import normalized_mutual_information
 from pamae.report import (
     CLAIM_COLUMNS,
     POSITIVE_CONTROL,
-    TABLE1_ROWS,
-    TABLE2_COLUMNS,
     TASK_COLUMNS,
     Comparison,
+    Layout,
     claims_table,
     largest_drop_claim,
     matched_pairs,
@@ -23,7 +23,8 @@ from pamae.report import (
     verdict,
 )
 
-METHODS = sorted(set(TABLE1_ROWS) | set(TABLE2_COLUMNS))
+LAYOUT = Layout.from_config(load_config(DEFAULT_CONFIG))
+METHODS = sorted(set(LAYOUT.table1) | set(LAYOUT.table2))
 PAPER = REPO_ROOT / "reports" / "paper"
 BACKBONE_CLAIM = "PAMAE(pi0) beats its backbone pi0"
 
@@ -82,15 +83,16 @@ def synthetic_chunks() -> pd.DataFrame:
     )
 
 
-def run_report(tmp_path, episodes: pd.DataFrame, chunks: pd.DataFrame):
+def run_report(tmp_path, episodes: pd.DataFrame, chunks: pd.DataFrame, config=DEFAULT_CONFIG):
     tmp_path.mkdir(parents=True, exist_ok=True)
     episodes.to_parquet(tmp_path / "episodes.parquet")
     chunks.to_parquet(tmp_path / "routing.parquet")
     args = argparse.Namespace(
+        config=config,
+        scale="smoke",
         episodes=[tmp_path / "episodes.parquet"],
         routing=[tmp_path / "routing.parquet"],
         paper=PAPER,
-        scale="test",
         out_dir=tmp_path / "reports",
     )
     run(args)
@@ -115,7 +117,7 @@ def paper_average(table: str, method_name: str) -> float:
 def test_table1_has_the_papers_shape_and_our_numbers(report_dir):
     table = pd.read_csv(report_dir / "table1.csv")
     assert table.columns.tolist() == ["Method", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
-    assert table["Method"].tolist() == list(TABLE1_ROWS.values())
+    assert table["Method"].tolist() == list(LAYOUT.table1.values())
     row = table.set_index("Method").loc["PAMAE(pi0)"]
     assert (row == 80.0).all()
     assert (table.set_index("Method").loc["pi0"] == 50.0).all()
@@ -126,6 +128,33 @@ def test_table2_has_tasks_as_rows_and_ablations_as_columns(report_dir):
     assert table.columns.tolist() == ["Task", "Base", "-S1", "-R", "-P", "Full"]
     assert table["Task"].tolist() == ["T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
     assert (table["-R"] == 30.0).all() and (table["Full"] == 80.0).all()
+
+
+def test_the_pamae_variants_are_the_methods_of_kind_pamae_in_config_order():
+    expected = ("pamae_pi0", "pamae_pi05", "pamae_pi0_no_s1", "pamae_pi0_no_route", "pamae_pi0_no_phase")
+    assert LAYOUT.pamae == expected
+
+
+def test_the_tables_rows_and_columns_come_from_the_config(tmp_path):
+    config = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    config["report"]["table1"] = {"pamae_pi0": "PAMAE(pi0)", "pi0": "pi0"}  # reordered, the rest left out
+    del config["report"]["table2"]["pamae_pi0_no_s1"]
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    reports = run_report(tmp_path, synthetic_episodes(FIXTURE_RATES), synthetic_chunks(), config=path)
+    assert pd.read_csv(reports / "table1.csv")["Method"].tolist() == ["PAMAE(pi0)", "pi0"]
+    assert pd.read_csv(reports / "table2.csv").columns.tolist() == ["Task", "Base", "-R", "-P", "Full"]
+    comparison = (reports / "comparison.md").read_text()
+    assert "| PAMAE(pi0) |" in comparison and "| pi0 (labeled) |" not in comparison
+
+
+def test_a_table_naming_an_unknown_method_is_refused(tmp_path):
+    config = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    config["report"]["table1"]["pi1"] = "pi1"
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    with pytest.raises(ConfigError, match=r"config.yaml: report.table1: 'pi1' is not a method of `methods:`"):
+        load_config(path)
 
 
 def test_success_cells_carry_wilson_intervals(report_dir):
@@ -209,7 +238,8 @@ def test_claims_csv_has_the_columns_and_one_row_per_claim(report_dir):
 
 
 def test_a_claim_without_its_methods_is_not_measured(tmp_path):
-    claims = claims_table(synthetic_episodes({"pi0": 0.5, "pamae_pi0": 0.6}), PAPER).set_index("claim")
+    episodes = synthetic_episodes({"pi0": 0.5, "pamae_pi0": 0.6})
+    claims = claims_table(episodes, PAPER, LAYOUT).set_index("claim")
     control = claims.loc[POSITIVE_CONTROL.text]
     assert control["verdict"] == "not measured (a method is missing)"
     assert control[["difference", "ci_low", "ci_high", "p_value", "mde", "pairs"]].isna().all()
@@ -217,7 +247,7 @@ def test_a_claim_without_its_methods_is_not_measured(tmp_path):
 
 
 def backbone_verdict(**counts) -> tuple[str, pd.Series]:
-    row = claims_table(matched_episodes("pamae_pi0", "pi0", **counts), PAPER).set_index("claim")
+    row = claims_table(matched_episodes("pamae_pi0", "pi0", **counts), PAPER, LAYOUT).set_index("claim")
     return row.loc[BACKBONE_CLAIM, "verdict"], row.loc[BACKBONE_CLAIM]
 
 
@@ -276,10 +306,10 @@ def test_verdict_rules_directly():
 
 def test_the_positive_control_is_judged_against_its_designed_drop():
     # a 10-point drop at 100 pairs, 10 discordant: significant, so the budget detects it
-    detected = claims_table(matched_episodes("pi0", "pi0_noisy", b=1, c=0, both=4, neither=5), PAPER)
+    detected = claims_table(matched_episodes("pi0", "pi0_noisy", b=1, c=0, both=4, neither=5), PAPER, LAYOUT)
     assert detected.set_index("claim").loc[POSITIVE_CONTROL.text, "verdict"] == "supported"
     # all 100 pairs discordant and balanced: the MDE is above the designed 10 points
-    noisy = claims_table(matched_episodes("pi0", "pi0_noisy", b=5, c=5, both=0, neither=0), PAPER)
+    noisy = claims_table(matched_episodes("pi0", "pi0_noisy", b=5, c=5, both=0, neither=0), PAPER, LAYOUT)
     assert (
         noisy.set_index("claim")
         .loc[POSITIVE_CONTROL.text, "verdict"]
@@ -294,17 +324,17 @@ def ablation_episodes(s1: float, route: float, phase: float) -> pd.DataFrame:
 
 def test_largest_drop_is_a_paired_test_against_the_next_lowest_ablation():
     episodes = ablation_episodes(s1=0.4, route=0.3, phase=0.6)
-    claim = largest_drop_claim(episodes)
+    claim = largest_drop_claim(episodes, LAYOUT.table2)
     assert "(-S1, the next lowest, minus -R)" in claim.text
     result = paired_comparison(episodes, claim.better, claim.worse)
     assert result.difference == pytest.approx(0.1) and result.pairs == 150 and result.better_only == 15
     assert verdict(result, 0.02) == "supported"
     tie = ablation_episodes(s1=0.3, route=0.3, phase=0.6)
-    claim = largest_drop_claim(tie)
+    claim = largest_drop_claim(tie, LAYOUT.table2)
     tied = paired_comparison(tie, claim.better, claim.worse)
     assert tied.difference == 0.0 and verdict(tied, 0.02).startswith("untestable")
     lower = ablation_episodes(s1=0.4, route=0.3, phase=0.2)
-    claim = largest_drop_claim(lower)
+    claim = largest_drop_claim(lower, LAYOUT.table2)
     assert "(-P, the next lowest" in claim.text
     assert verdict(paired_comparison(lower, claim.better, claim.worse), 0.02) == (
         "contradicted (significantly worse)"
@@ -312,7 +342,7 @@ def test_largest_drop_is_a_paired_test_against_the_next_lowest_ablation():
 
 
 def test_largest_drop_without_the_ablations_is_not_measured():
-    claims = claims_table(synthetic_episodes({"pi0": 0.5}), PAPER)
+    claims = claims_table(synthetic_episodes({"pi0": 0.5}), PAPER, LAYOUT)
     drop = claims[claims["claim"].str.startswith("-R is the largest drop")].iloc[0]
     assert drop["verdict"] == "not measured (a method is missing)"
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import pamae.tasks
+from pamae.features import gripper_opening
 from pamae.models.config import STATE_DIM
-from pamae.models.phase import gripper_opening
 from pamae.sim import SIMULATION_TIMESTEP, macros, robosuite
 from pamae.tasks.base import HIDDEN_GROUP, SHOWN_GROUP
 from pamae.tasks.rollout import run_expert_episode

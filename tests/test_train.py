@@ -9,16 +9,17 @@ import yaml
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.data.dataset as dataset_module
-import pamae.train as train
+import pamae.training.loop as loop
 from pamae.config import load_config
-from pamae.data.dataset import DemoData, PairDataset
+from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
-from pamae.models.config import STATE_DIM, MethodConfig
-from pamae.models.context import ContextCache, LiveContext, compute_contexts
-from pamae.models.objective import draw_noise, finetune_loss, pretrain_loss
+from pamae.models.config import STATE_DIM, ModelConfig
+from pamae.models.methods import MethodConfig
 from pamae.models.policy import load_policy
-from pamae.models.schedule import loss_weights
 from pamae.models.vla import VLA, load_pretrained
+from pamae.training.context import ContextCache, LiveContext, compute_contexts
+from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
+from pamae.training.setup import parameter_groups
 
 torch.set_num_threads(1)
 run = run_train
@@ -115,16 +116,16 @@ def test_finetune_each_method_reads_the_pretrain_cache(world, method, monkeypatc
 
 def killed_after_first_checkpoint(monkeypatch, command) -> None:
     """Run `command` with pamae.train dying (KeyboardInterrupt) right after its first checkpoint."""
-    real_save = train.save_checkpoint
+    real_save = loop.save_checkpoint
 
     def save_then_die(path, payload):
         real_save(path, payload)
         raise KeyboardInterrupt("killed after the first checkpoint")
 
-    monkeypatch.setattr(train, "save_checkpoint", save_then_die)
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
     with pytest.raises(KeyboardInterrupt):
         command()
-    monkeypatch.setattr(train, "save_checkpoint", real_save)
+    monkeypatch.setattr(loop, "save_checkpoint", real_save)
 
 
 @pytest.mark.parametrize("stage", ["pretrain", "finetune"])
@@ -190,14 +191,14 @@ def test_existing_out_is_refused_unless_asked(world):
 
 def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(world, monkeypatch):
     calls = {"n": 0}
-    real = train.finetune_loss
+    real = loop.finetune_loss
 
     def nan_at_step_four(*args, **kwargs):
         loss, terms = real(*args, **kwargs)
         calls["n"] += 1
         return (loss * float("nan"), terms) if calls["n"] == 5 else (loss, terms)
 
-    monkeypatch.setattr(train, "finetune_loss", nan_at_step_four)
+    monkeypatch.setattr(loop, "finetune_loss", nan_at_step_four)
     out = world["root"] / "nan"
     with pytest.raises(FloatingPointError, match="non-finite loss at step 4.*last.pt.*step 3"):
         finetune(world, "pamae_pi0", out)
@@ -234,7 +235,7 @@ def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
     model, normalizer, tokenizer = model_from_checkpoint(init)
     data = DemoData(world["demos"], world["labels"], load_images=True)
     if method == "pretrain":
-        ds = train.FrameDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
+        ds = FrameDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
         batch = ds.__getitems__(list(range(0, 40, 5)))
 
         def loss_fn(g):
@@ -242,14 +243,14 @@ def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
     else:
         meth = MethodConfig.from_config(load_config(world["config"]), method)
         model = VLA(meth, model.cfg, len(tokenizer))
-        load_pretrained(model, init["model"], 0.01, torch.Generator().manual_seed(0))
+        load_pretrained(model, init["model"], torch.Generator().manual_seed(0))
         model.freeze_backbone()
         ds = PairDataset(data, tokenizer, model.cfg.horizon, model.cfg.max_tokens, data.t95())
         contexts = compute_contexts(LiveContext(model, ds, normalizer), 0, data.num_frames)
         batch = ds.__getitems__(list(range(0, 40, 5)))
 
         def loss_fn(g):
-            weights, noise = loss_weights(meth, 50, 100), draw_noise(8, model.cfg.horizon, 7, g)
+            weights, noise = meth.loss_weights(50, 100), draw_noise(8, model.cfg.horizon, 7, g)
             return finetune_loss(model, batch, contexts, normalizer, weights, *noise)[0]
 
     model.train()
@@ -267,9 +268,9 @@ def test_steps_reduce_the_loss_on_a_fixed_batch(world, method):
 def test_new_heads_get_their_own_learning_rate(world):
     init = load_checkpoint(world["root"] / "pre0" / "model.pt")
     method = MethodConfig.from_config(load_config(world["config"]), "pamae_pi0")
-    model = VLA(method, train.ModelConfig.from_dict(init["model_config"]), len(init["vocab"]))
+    model = VLA(method, ModelConfig.from_dict(init["model_config"]), len(init["vocab"]))
     model.freeze_backbone()
-    pretrained, heads = train.parameter_groups(model, 1e-4, 1e-3)
+    pretrained, heads = parameter_groups(model, 1e-4, 1e-3)
     named = {id(p): n for n, p in model.named_parameters()}
     assert heads["lr"] == 1e-3 and pretrained["lr"] == 1e-4
     assert {named[id(p)].split(".")[1] for p in heads["params"]} == {"router", "phase_head"}

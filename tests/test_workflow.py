@@ -184,7 +184,7 @@ def test_nothing_reruns_when_nothing_changed(smoke_run):
 
 def test_threshold_change_reruns_labels_but_not_collection(smoke_run):
     changed = override(smoke_run, "labels", "phase_labels: {delta_g: 0.03, delta_v: 0.003, delta_c: 0.85}\n")
-    resolved = smoke_run / "results" / "smoke" / "config.yaml"  # what `pamae train` jobs read
+    resolved = smoke_run / "results" / "smoke" / "config.yaml"  # what every job reads (--config)
     before = resolved.read_text()
     result = snakemake(smoke_run, "all", "--dry-run", "--configfile", changed)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -2,7 +2,9 @@
 
 No rendering happens here; `pamae render` fills the images from the stored sim states.
 Episode k is tried on seed `--seed + attempt`; collection stops after `--episodes` successes
-or fails (writing nothing) after `--max-attempts` tries.
+or fails (writing nothing) after `--max-attempts` tries. All three, and the task randomization,
+come from the config's demo split (`--split demos`: scales.<S>.data, `--split pretrain`:
+scales.<S>.data.pretrain); max attempts = episodes x scales.<S>.data.max_attempts_factor.
 """
 
 from __future__ import annotations
@@ -18,10 +20,26 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pamae.data.store import check_replaceable, is_store, write_store
+from pamae.atomic import check_replaceable
+from pamae.config import Setting, add_config_arguments, lookup, step_config
+from pamae.data.store import is_store, write_store
 from pamae.sim import panda_osc_config
-from pamae.tasks import TASK_IDS, add_randomization_argument, get_task, make_env
+from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
+
+SPLITS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}  # --split -> the config's block
+
+
+def split_settings(block: str) -> dict[str, Setting]:
+    """The settings of the demo split whose config block is `block`."""
+    return {
+        "--episodes": Setting(f"{block}.demos_per_task", int, "successful episodes to keep"),
+        "--seed": Setting(f"{block}.demo_seed_start", int, "seed of the first attempt"),
+        "--randomization": Setting(f"{block}.randomization", float, "task randomization factor in (0, 1]"),
+    }
+
+
+MAX_ATTEMPTS_FACTOR = Setting("scale.data.max_attempts_factor", float, "attempts per episode kept")
 
 
 def package_versions() -> dict[str, str]:
@@ -36,7 +54,7 @@ def package_versions() -> dict[str, str]:
     return found
 
 
-def collection_env_kwargs(randomization: float = 1.0) -> dict:
+def collection_env_kwargs(randomization: float) -> dict:
     """Everything `robosuite.make(env_name, **kwargs)` needs to rebuild the collection env."""
     return {"robots": "Panda", "controller_configs": panda_osc_config(), "randomization": randomization}
 
@@ -139,24 +157,37 @@ def collect(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser, split_settings("scale.data<.pretrain>"))
     parser.add_argument("--task", required=True, help=f"one of {', '.join(TASK_IDS)}")
-    parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
-    parser.add_argument("--seed", type=int, required=True, help="seed of the first attempt")
+    parser.add_argument(
+        "--split",
+        choices=tuple(SPLITS),
+        default="demos",
+        help="the config's demo split to collect (default demos)",
+    )
+    parser.add_argument(
+        "--max-attempts",
+        type=int,
+        default=None,
+        help=f"give up after this many (default: episodes x {MAX_ATTEMPTS_FACTOR.path()})",
+    )
     parser.add_argument("--out", type=Path, required=True, help="store directory to create")
-    parser.add_argument("--max-attempts", type=int, default=None, help="give up after this many (default 2N)")
-    add_randomization_argument(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
 
 
 def run(args: argparse.Namespace) -> None:
+    config, split = step_config(args, split_settings(SPLITS[args.split]))
+    max_attempts = args.max_attempts
+    if max_attempts is None:
+        max_attempts = int(split["episodes"] * lookup(config, MAX_ATTEMPTS_FACTOR, args.config))
     info = collect(
         args.task,
-        args.episodes,
-        args.seed,
+        split["episodes"],
+        split["seed"],
         args.out,
-        args.max_attempts,
+        max_attempts,
         args.overwrite,
-        randomization=args.randomization,
+        randomization=split["randomization"],
     )
     expert = info["expert"]
     print(

@@ -16,9 +16,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from pamae.atomic import atomic_file  # noqa: E402
+from pamae.config import add_config_arguments, step_config  # noqa: E402
 from pamae.data.labels import check_labels  # noqa: E402
 from pamae.data.render import restore_episode  # noqa: E402
-from pamae.data.store import atomic_file, read_parquet, read_store  # noqa: E402
+from pamae.data.store import read_parquet, read_store  # noqa: E402
 from pamae.sim import robosuite  # noqa: E402
 
 
@@ -78,6 +80,7 @@ def draw_sheet(rows: list[tuple[str, list]], out: Path, gap: int = 6) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # reads no setting; a bad config or scale stops it all the same
     parser.add_argument("--demos", type=Path, nargs="+", required=True, help="one store per task")
     parser.add_argument("--labels", type=Path, nargs="+", required=True, help="labels, same order")
     parser.add_argument("--size", type=int, default=128, help="pixels per camera image")
@@ -85,6 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    step_config(args)
     if len(args.demos) != len(args.labels):
         raise ValueError(f"got {len(args.demos)} --demos but {len(args.labels)} --labels")
     rows = [task_row(d, lab, args.size) for d, lab in zip(args.demos, args.labels, strict=True)]

@@ -11,7 +11,7 @@ Per frame t (frame t holds the observation before action t):
     actions      a_t .. a_{t+H-1} (H, 7), the last action repeated past the episode end,
     action_mask  (H,) False on those repeated steps,
     phi          [g_t, g_t - g_{t-1}, ||a_{t-1}[:6]||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0;
-                 raw; why the arm-only norm: models/phase.py; standardized in models/vla.py),
+                 raw; why the arm-only norm: pamae/features.py; standardized in models/vla.py),
     phase        y_t from the label file (-1 when no labels were given; a label file made
                  from another store is refused: labels.check_labels),
     progress     t / (T - 1); first_index / future_index: global index of frame 0 and of
@@ -36,7 +36,7 @@ from torch.utils.data import Dataset
 from pamae.data.labels import check_labels
 from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, image_bytes, read_store
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.phase import episode_phi, length_t95
+from pamae.features import episode_phi, length_t95
 
 FRAME_COLUMNS = [
     "episode_index",

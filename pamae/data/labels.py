@@ -25,9 +25,17 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.data.store import DATA_FILE, atomic_file, read_info, read_store
+from pamae.atomic import atomic_file
+from pamae.config import Setting, add_config_arguments, step_config
+from pamae.data.store import DATA_FILE, add_store_step_arguments, read_info, read_store
 
 PHASES = (0, 1, 2)
+# the labeler's thresholds, for every step that labels phases (label, eval, video)
+THRESHOLDS = {
+    "--delta-g": Setting("phase_labels.delta_g", float, "gripper-closing threshold"),
+    "--delta-v": Setting("phase_labels.delta_v", float, "eef speed threshold (m/step)"),
+    "--delta-c": Setting("phase_labels.delta_c", float, "closed-gripper threshold on g_t"),
+}
 # the frame columns the labeler reads (with the store's task id, what demos_fingerprint hashes)
 LABELED_COLUMNS = ("episode_index", "frame_index", "observation.gripper", "observation.eef_pos")
 FINGERPRINT_KEY = b"pamae.demos_fingerprint"
@@ -147,38 +155,18 @@ def check_labels(path: Path, demos: Path) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
-    parser.add_argument("--out", type=Path, required=True, help="labels parquet file to create")
-    parser.add_argument("--config", type=Path, default=None, help="read thresholds from this config")
-    add_threshold_arguments(parser, required=False)
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-
-
-def add_threshold_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
-    """--delta-g/v/c, the labeler's thresholds, for every step that labels phases."""
-    parser.add_argument("--delta-g", type=float, required=required, help="gripper-closing threshold")
-    parser.add_argument("--delta-v", type=float, required=required, help="eef speed threshold (m/step)")
-    parser.add_argument("--delta-c", type=float, required=required, help="closed-gripper threshold on g_t")
-
-
-def thresholds(args: argparse.Namespace) -> dict[str, float]:
-    """Thresholds from the flags, falling back to the config file's phase_labels block."""
-    from pamae.config import DEFAULT_CONFIG, load_config
-
-    given = {"delta_g": args.delta_g, "delta_v": args.delta_v, "delta_c": args.delta_c}
-    if any(value is None for value in given.values()):
-        defaults = load_config(args.config or DEFAULT_CONFIG)["phase_labels"]
-        given = {key: defaults[key] if value is None else value for key, value in given.items()}
-    return given
+    add_config_arguments(parser, THRESHOLDS)
+    add_store_step_arguments(parser, "labels parquet file to create")
 
 
 def run(args: argparse.Namespace) -> None:
     from pamae.tasks import get_task
 
+    _, thresholds = step_config(args, THRESHOLDS)
     if args.out.exists() and not args.overwrite:
         raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
     store = read_store(args.demos)
-    labels = label_store(store.frames, **thresholds(args))
+    labels = label_store(store.frames, **thresholds)
     write_labels(labels, args.out, args.demos, overwrite=args.overwrite)
     agreement = expert_agreement(labels, get_task(store.info["task"]).expert_cls.stage_phases)
     shares = labels["phase"].value_counts(normalize=True).reindex(PHASES, fill_value=0.0)

@@ -19,11 +19,13 @@ from PIL import Image
 from tqdm import tqdm
 
 import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
+from pamae.atomic import check_replaceable
+from pamae.config import Setting, add_config_arguments, step_config
 from pamae.data.store import (
     CAMERA_OF_KEY,
     IMAGE_KEYS,
     Store,
-    check_replaceable,
+    add_store_step_arguments,
     is_store,
     read_store,
     write_store,
@@ -97,13 +99,15 @@ def render_store(
     return read_store(out)
 
 
+SETTINGS = {"--size": Setting("scale.data.image_size", int, "image height = width in pixels")}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
-    parser.add_argument("--out", type=Path, required=True, help="rendered store directory to create")
-    parser.add_argument("--size", type=int, required=True, help="image height = width in pixels")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_config_arguments(parser, SETTINGS)
+    add_store_step_arguments(parser, "rendered store directory to create")
 
 
 def run(args: argparse.Namespace) -> None:
-    store = render_store(args.demos, args.out, args.size, args.overwrite)
-    print(f"rendered {len(store.frames)} frames x 2 cameras at {args.size} px -> {args.out}")
+    _, settings = step_config(args, SETTINGS)
+    store = render_store(args.demos, args.out, settings["size"], args.overwrite)
+    print(f"rendered {len(store.frames)} frames x 2 cameras at {settings['size']} px -> {args.out}")

@@ -24,14 +24,9 @@ controller's range [-1, 1] (a flipped byte in a Parquet page reads back as, say,
 
 from __future__ import annotations
 
-import glob
+import argparse
 import io
 import json
-import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +36,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from PIL import Image
+
+from pamae import atomic
+from pamae.atomic import atomic_file, check_replaceable, remove_stale_temporaries  # noqa: F401 - re-exported
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # lerobot's template
@@ -251,95 +249,16 @@ def is_store(path: Path) -> bool:
         return False
 
 
-def check_replaceable(path: Path, looks_ours: Callable[[Path], bool], what: str) -> None:
-    """Refuse to let --overwrite delete a directory that is not `what` a pamae step wrote, or
-    one whose loss would be a disaster: the working directory, one of its parents, home, /."""
-    path = Path(path)
-    if not path.exists():
-        return
-    resolved, cwd = path.resolve(), Path.cwd().resolve()
-    if resolved in (cwd, Path.home().resolve(), Path(resolved.anchor)) or resolved in cwd.parents:
-        raise ValueError(
-            f"--overwrite refuses to replace {path}: it is the working directory, a parent of it, or home"
-        )
-    if not path.is_dir() or not looks_ours(path):
-        raise ValueError(
-            f"--overwrite refuses to replace {path}: it is not {what} written by pamae; "
-            "move it away or pick another path"
-        )
+def add_store_step_arguments(parser: argparse.ArgumentParser, out_help: str) -> None:
+    """The arguments of a step that reads one demo store and writes one output (render, label)."""
+    parser.add_argument("--demos", type=Path, required=True, help="store written by `pamae collect`")
+    parser.add_argument("--out", type=Path, required=True, help=out_help)
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
 
 
-def remove_stale_temporaries(path: Path) -> None:
-    """Delete the `.NAME.*` temporaries that a killed writer of `path` left beside it."""
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*"):
-        if stale.is_dir():
-            shutil.rmtree(stale, ignore_errors=True)
-        else:
-            stale.unlink(missing_ok=True)
-
-
-@contextmanager
-def atomic_directory(
-    out_dir: Path,
-    overwrite: bool = False,
-    looks_ours: Callable[[Path], bool] = is_store,
-    what: str = "a store",
-) -> Iterator[Path]:
-    """Yield a temporary directory that replaces `out_dir` only if the block succeeds; with
-    `overwrite`, only a directory that `looks_ours` recognizes is replaced. Without it, a writer
-    that finds `out_dir` taken when it is done (another writer was faster) fails and leaves
-    the other's directory as it is."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not overwrite:
-        raise FileExistsError(f"{out_dir} already exists; pass --overwrite to replace it")
-    if overwrite:
-        check_replaceable(out_dir, looks_ours, what)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out_dir)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
-        yield tmp
-        if overwrite and out_dir.exists():
-            shutil.rmtree(out_dir)
-        try:
-            os.rename(tmp, out_dir)  # fails on an existing non-empty directory
-        except OSError as err:
-            if out_dir.exists():
-                raise FileExistsError(
-                    f"{out_dir} was written by another process meanwhile; left as it is"
-                ) from err
-            raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
-@contextmanager
-def atomic_file(path: Path, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a temporary path beside `path` that replaces it only if the block succeeds. Without
-    `overwrite` the file is published with a hard link, which fails if another writer has
-    published it meanwhile, so two writers of one output cannot both succeed."""
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} already exists; pass --overwrite to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(path)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(handle)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise FileExistsError(
-                    f"{path} was written by another process meanwhile; left as it is"
-                ) from None
-    finally:
-        tmp.unlink(missing_ok=True)
+def atomic_directory(out_dir: Path, overwrite: bool = False):
+    """`pamae.atomic.atomic_directory` for a store: --overwrite replaces only a store."""
+    return atomic.atomic_directory(out_dir, overwrite, is_store, "a store")
 
 
 def write_store(

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from pamae.atomic import atomic_file
+from pamae.config import add_config_arguments, step_config
 from pamae.data.labels import PHASES, check_labels, expert_agreement
-from pamae.data.store import atomic_file, read_parquet, read_store
+from pamae.data.store import read_parquet, read_store
 
 
 def summarize_task(demos: Path, labels_file: Path) -> dict:
@@ -40,18 +42,19 @@ def summarize_task(demos: Path, labels_file: Path) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)  # the scale's name is written into the table
     parser.add_argument("--demos", type=Path, nargs="+", required=True, help="one store per task")
     parser.add_argument("--labels", type=Path, nargs="+", required=True, help="labels, same order")
-    parser.add_argument("--scale", required=True, help="scale name written into the table")
     parser.add_argument("--out", type=Path, required=True, help="CSV file to write")
 
 
 def run(args: argparse.Namespace) -> None:
+    config, _ = step_config(args)
     if len(args.demos) != len(args.labels):
         raise ValueError(f"got {len(args.demos)} --demos but {len(args.labels)} --labels")
     rows = [summarize_task(d, lab) for d, lab in zip(args.demos, args.labels, strict=True)]
     table = pd.DataFrame(rows)
-    table.insert(0, "scale", args.scale)
+    table.insert(0, "scale", config["scale"])
     with atomic_file(args.out, overwrite=True) as tmp:
         table.to_csv(tmp, index=False, float_format="%.4f")
     print(table.to_string(index=False))

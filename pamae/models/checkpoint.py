@@ -1,20 +1,19 @@
 """Self-sufficient checkpoints: weights, optimizer, step, RNG, config, normalizer, T95, vocab.
 
 Only tensors and primitive containers are stored, so `torch.load(weights_only=True)` reads
-them. Writes go to a temporary file in the same directory that is renamed into place, so a
-crash never leaves a half-written checkpoint.
+them. Writes are atomic (pamae.atomic), so a crash never leaves a half-written checkpoint.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import torch
 
+from pamae.atomic import atomic_file
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.config import ModelConfig
+from pamae.models.methods import MethodConfig
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 
@@ -26,16 +25,8 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_file(Path(path), overwrite=True) as tmp:
         torch.save({"format": FORMAT, **payload}, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def load_checkpoint(path: Path) -> dict:

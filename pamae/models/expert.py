@@ -21,7 +21,6 @@ from torch import nn
 from pamae.models.config import ACTION_DIM, STATE_DIM, ModelConfig
 from pamae.models.flow import sincos_embedding
 from pamae.models.layers import AdaRMSNorm, Block, RMSNorm
-from pamae.models.phase import PHI_DIM
 
 
 @dataclass
@@ -87,7 +86,18 @@ class ActionTrunk(nn.Module):
         return self.norm(x, c)[0]
 
 
-class DenseExpert(nn.Module):
+class ActionModule(nn.Module):
+    """Base of every action module: `forward` is v_hat(z^tau, h_t) (with what the auxiliary
+    losses need); `sampling_velocity` is what sampling integrates, the same unless a module
+    steers it (ProgressVLA's guidance, from h_0^pool of the episode's first frame)."""
+
+    def sampling_velocity(
+        self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor | None
+    ) -> ExpertOutput:
+        return self(z, tau, cond)
+
+
+class DenseExpert(ActionModule):
     """The single shared action expert of pi0 / pi05: v_theta = out_proj(f_shared(z, h))."""
 
     def __init__(self, variant: str, cfg: ModelConfig):
@@ -115,22 +125,6 @@ class PhaseHead(nn.Module):
         return (dim_in + 1) * hidden + (hidden + 1) * phases
 
 
-class LabeledExpert(DenseExpert):
-    """pi0 (labeled): the dense expert plus a phase head trained with L_phase; no routing.
-
-    The head reads [mean_h q_h, phi, tau]. With the backbone frozen, a head on the backbone
-    context alone would train only itself; reading the trunk's features lets the phase
-    supervision reach the shared action expert, which is what this control is meant to test.
-    """
-
-    def __init__(self, variant: str, cfg: ModelConfig):
-        super().__init__(variant, cfg)
-        w = cfg.expert_width
-        self.phase_head = PhaseHead(w + PHI_DIM + 1, w)
-
-    def forward(self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning) -> ExpertOutput:
-        q = self.trunk(z, tau, cond)
-        if not self.training:  # the phase head is for training only
-            return ExpertOutput(self.out_proj(q))
-        r = torch.cat([q.mean(1), cond.phi, tau[:, None]], dim=-1)
-        return ExpertOutput(self.out_proj(q), phase_logits=self.phase_head(r))
+def phase_loss(phase_logits: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+    """L_phase = CE(Softmax(MLP_phase(r)), y), averaged over the batch."""
+    return F.cross_entropy(phase_logits, phase)

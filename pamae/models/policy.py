@@ -47,11 +47,10 @@ import numpy as np
 import torch
 
 from pamae.device import autocast, resolve_device, resolve_precision, to_device
+from pamae.features import gripper_opening, phi_step
 from pamae.models.backbone import pool_context
 from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint, model_from_checkpoint
 from pamae.models.config import ACTION_DIM
-from pamae.models.pamae import PamaeExpert
-from pamae.models.phase import gripper_opening, phi_step
 
 
 @dataclass
@@ -88,7 +87,7 @@ class Policy:
         self.model.to(self.device)
         self.method = self.model.method
         if force_experts is not None:
-            if not isinstance(self.model.action, PamaeExpert):
+            if not hasattr(self.model.action, "force_experts"):
                 raise ValueError(
                     f"{source}: force_experts needs a PAMAE policy; method {self.method.name} "
                     f"is kind {self.method.kind!r}, which has no experts"
@@ -152,7 +151,7 @@ class Policy:
             )
         # inference_mode skips autograd's bookkeeping entirely (14% faster per chunk); only
         # ProgressVLA, whose guidance differentiates progress at sampling, keeps plain no_grad.
-        mode = torch.no_grad() if self.method.kind == "progress" else torch.inference_mode()
+        mode = torch.no_grad() if self.method.spec.differentiates_at_sampling else torch.inference_mode()
         with mode, autocast(self.device, self.dtype):
             return self._predict_chunks(observations, histories, episodes)
 
@@ -172,14 +171,15 @@ class Policy:
         context, mask = self.model.encode(images, tokens, state)
         cond = self.model.condition(context, mask, state, phi)
         pooled_first = None
-        if self.method.kind == "progress":
+        if self.method.spec.keeps_first_context:
             pooled = pool_context(context, mask)
             for i in range(count):
                 if int(histories[i]["t"]) == 0:
                     episodes[i].pooled_first = pooled[i : i + 1].clone()
                 if episodes[i].pooled_first is None:
                     raise ValueError(
-                        "ProgressVLA needs the t = 0 observation first; start each episode at t = 0"
+                        f"method {self.method.name} needs the t = 0 observation first; "
+                        "start each episode at t = 0"
                     )
             pooled_first = torch.cat([episodes[i].pooled_first for i in rows])
         shape = (1, self.horizon, ACTION_DIM)

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import torch
 
-from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.config import add_config_arguments, load_config
 from pamae.controls import trained_methods
-from pamae.models.config import MethodConfig, ModelConfig
+from pamae.models.config import ModelConfig
+from pamae.models.methods import MethodConfig
 from pamae.models.vla import VLA
 
 
@@ -62,8 +63,7 @@ def format_table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default=DEFAULT_CONFIG)
-    parser.add_argument("--scale", default=None)
+    add_config_arguments(parser)
     parser.add_argument("--vocab", type=int, default=64, help="instruction vocabulary size")
     parser.add_argument("--csv", type=Path, default=None, help="also write the table as CSV")
     args = parser.parse_args(argv)
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.csv is not None:
         import pandas as pd
 
-        from pamae.data.store import atomic_file
+        from pamae.atomic import atomic_file
 
         with atomic_file(args.csv, overwrite=True) as tmp:
             pd.DataFrame(rows).assign(scale=config["scale"]).to_csv(tmp, index=False, float_format="%.4f")

@@ -5,10 +5,10 @@
 `VLA.sample` runs the Euler integration of flow.py and returns the router output of every flow
 step.
 
-phi standardization: the raw phi_t (phase.py) has columns of very different size (dg_t is
+phi standardization: the raw phi_t (pamae.features) has columns of very different size (dg_t is
 ~0.06), so `VLA.condition` replaces it by (phi_t - mean) / std with the training set's mean and
 std, held in the buffers `phi_mean`, `phi_std` (defaults 0 and 1: the identity). Training
-(objective.py) and inference (policy.py) both go through `condition`, and being buffers they
+(training/objective.py) and inference (policy.py) both go through `condition`, and being buffers they
 are saved in state_dict(), so every checkpoint carries them. Fine-tuning sets them once with
 `fit_phi_standardization`; pretraining keeps the identity (the dense expert ignores phi).
 """
@@ -18,27 +18,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from pamae.features import PHI_DIM
 from pamae.models.backbone import Backbone, pool_context
-from pamae.models.config import MethodConfig, ModelConfig
-from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput, LabeledExpert
+from pamae.models.config import ModelConfig
+from pamae.models.expert import Conditioning, ExpertOutput
 from pamae.models.flow import sample
-from pamae.models.pamae import PamaeExpert
-from pamae.models.phase import PHI_DIM
-from pamae.models.progress import ProgressExpert
+from pamae.models.methods import MethodConfig
 
 PHI_STD_FLOOR = 1e-3  # phi's columns are O(1); a (near-)constant column is amplified at most 1000x
-
-
-def build_action_module(method: MethodConfig, cfg: ModelConfig) -> nn.Module:
-    if method.kind == "dense":
-        return DenseExpert(method.backbone, cfg)
-    if method.kind == "labeled":
-        return LabeledExpert(method.backbone, cfg)
-    if method.kind == "progress":
-        return ProgressExpert(method.backbone, cfg)
-    if method.kind == "pamae":
-        return PamaeExpert(method.backbone, cfg, method.experts, method.top_k, method.param_ratio)
-    raise ValueError(f"methods.{method.name}.kind: unknown kind {method.kind!r}")
 
 
 class VLA(nn.Module):
@@ -47,7 +34,7 @@ class VLA(nn.Module):
         self.method = method
         self.cfg = cfg
         self.backbone = Backbone(method.backbone, vocab_size, cfg)
-        self.action = build_action_module(method, cfg)
+        self.action = method.spec.build(method.backbone, cfg, method.params)
         self.register_buffer("phi_mean", torch.zeros(PHI_DIM))  # training-set mean of phi_t
         self.register_buffer("phi_std", torch.ones(PHI_DIM))  # and its std (floored)
 
@@ -68,10 +55,8 @@ class VLA(nn.Module):
     def velocity(
         self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor | None = None
     ) -> ExpertOutput:
-        """v_hat(z^tau, h_t); the progress method adds guidance when given h_0^pool."""
-        if isinstance(self.action, ProgressExpert) and pooled_first is not None:
-            return self.action.guided_velocity(z, tau, cond, pooled_first, self.method.guidance_scale)
-        return self.action(z, tau, cond)
+        """v_hat(z^tau, h_t) as sampling integrates it (ProgressVLA: guided, given h_0^pool)."""
+        return self.action.sampling_velocity(z, tau, cond, pooled_first)
 
     @torch.no_grad()
     def sample(
@@ -113,27 +98,13 @@ def fit_phi_standardization(model: VLA, phi_frames: torch.Tensor) -> None:
     model.phi_std.copy_(phi.std(0, correction=0).clamp_min(PHI_STD_FLOOR))
 
 
-def load_pretrained(
-    model: VLA, pretrained: dict[str, torch.Tensor], noise: float, generator: torch.Generator
-) -> None:
-    """Fine-tuning init: copy a pretrained dense VLA's backbone and expert into `model`.
-
-    Dense-based modules take the dense weights and keep their new heads' init; PAMAE copies the
-    trunk and upcycles the output projection into its experts (pamae.PamaeExpert.upcycle).
+def load_pretrained(model: VLA, pretrained: dict[str, torch.Tensor], generator: torch.Generator) -> None:
+    """Fine-tuning init: copy a pretrained dense VLA's backbone and expert into `model`; the
+    method's kind decides how its action module starts from the dense expert (dense-based ones
+    take its weights and keep their new heads' init, PAMAE upcycles it into its experts).
     The pretraining phi standardization (the identity) is not copied: fine-tuning fits its own.
     """
     backbone = {k.removeprefix("backbone."): v for k, v in pretrained.items() if k.startswith("backbone.")}
     model.backbone.load_state_dict(backbone)
     expert = {k.removeprefix("action."): v for k, v in pretrained.items() if k.startswith("action.")}
-    if isinstance(model.action, PamaeExpert):
-        dense = DenseExpert(model.method.backbone, model.cfg)
-        dense.load_state_dict(expert)
-        model.action.upcycle(dense, noise, generator)
-        return
-    missing, unexpected = model.action.load_state_dict(expert, strict=False)
-    new_heads = ("phase_head.", "progress_head.", "forward_model.")
-    bad = [k for k in missing if not k.startswith(new_heads)] + list(unexpected)
-    if bad:
-        raise ValueError(
-            f"pretrained checkpoint does not match the {model.method.kind} expert: keys {bad[:5]}"
-        )
+    model.method.spec.init_from_dense(model.action, expert, model.method.params, generator)

@@ -2,8 +2,8 @@
 
 import pamae.sim  # noqa: F401 - robosuite's settings must be in place before any task imports it
 from pamae.tasks import cup_upright, drawer_cycle, lid_open, shelf_insert, table_cleaning  # noqa: F401
-from pamae.tasks.registry import TASKS, TaskSpec, add_randomization_argument, get_task, make_env
+from pamae.tasks.registry import TASKS, TaskSpec, get_task, make_env
 
 TASK_IDS = ("table_cleaning", "drawer_cycle", "lid_open", "shelf_insert", "cup_upright")
 
-__all__ = ["TASKS", "TASK_IDS", "TaskSpec", "add_randomization_argument", "get_task", "make_env"]
+__all__ = ["TASKS", "TASK_IDS", "TaskSpec", "get_task", "make_env"]

@@ -38,8 +38,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pamae.models.config import ACTION_DIM
-from pamae.models.phase import finger_opening
+from pamae.features import ACTION_DIM, finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
 from pamae.tasks.lean_control import LeanControl
 
@@ -331,7 +330,7 @@ class PamaeTask(ManipulationEnv):
         return str(self._ep_meta["instruction"])
 
     def gripper_opening(self) -> float:
-        """g_t from the finger joints (`pamae.models.phase.finger_opening`)."""
+        """g_t from the finger joints (`pamae.features.finger_opening`)."""
         return finger_opening(*self.sim.data.qpos[self._finger_qpos_idx])
 
     def eef_pos_world(self) -> np.ndarray:

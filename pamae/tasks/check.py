@@ -2,7 +2,10 @@
 
 Usage:
     pamae check-expert --task drawer_cycle --seeds 100 [--start 0]
-    pamae check-expert --task all --seeds 100        # every task, one line each
+    pamae check-expert --task all --seeds 100 --randomization 1   # every task at its full ranges
+
+The task randomization is the config scale's (scales.<S>.data.randomization), as the demos are
+collected, unless --randomization overrides it.
 """
 
 from __future__ import annotations
@@ -13,16 +16,17 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from pamae.tasks import add_randomization_argument, get_task, make_env
+from pamae.config import RANDOMIZATION, add_config_arguments, step_config
+from pamae.tasks import get_task, make_env
 from pamae.tasks.rollout import run_expert_episode
 
 
 def check_expert(
     task_id: str,
     num_seeds: int,
-    start_seed: int = 0,
+    start_seed: int,
+    randomization: float,
     show_progress: bool = True,
-    randomization: float = 1.0,
 ) -> dict:
     """Run the expert on seeds start..start+num_seeds-1 and summarise the outcome."""
     spec = get_task(task_id)
@@ -66,20 +70,24 @@ def format_report(result: dict) -> str:
     return "\n".join(lines)
 
 
+SETTINGS = {"--randomization": RANDOMIZATION}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser, SETTINGS)
     parser.add_argument("--task", required=True, help="task id, e.g. drawer_cycle, or 'all'")
     parser.add_argument("--seeds", type=int, default=100, help="number of consecutive seeds")
     parser.add_argument("--start", type=int, default=0, help="first seed")
-    add_randomization_argument(parser)
 
 
 def run(args: argparse.Namespace) -> None:
     from pamae.tasks import TASK_IDS
 
+    _, settings = step_config(args, SETTINGS)
     if args.seeds <= 0:
         raise ValueError(f"--seeds must be positive, got {args.seeds}")
     for task_id in TASK_IDS if args.task == "all" else [args.task]:
         print(
-            format_report(check_expert(task_id, args.seeds, args.start, randomization=args.randomization)),
+            format_report(check_expert(task_id, args.seeds, args.start, settings["randomization"])),
             flush=True,
         )

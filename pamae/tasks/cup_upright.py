@@ -17,17 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
 from pamae.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
 from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import (
-    GRIPPER_CLOSE,
-    GRIPPER_OPEN,
-    POS_FULL_SCALE,
-    ROT_FULL_SCALE,
-    ScriptedExpert,
-    rotation_error,
-    yaw_down,
-)
+from pamae.tasks.expert import POS_FULL_SCALE, ROT_FULL_SCALE, ScriptedExpert, rotation_error, yaw_down
 from pamae.tasks.registry import register
 
 CompositeObject = robosuite.models.objects.CompositeObject

@@ -17,16 +17,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
 from pamae.sim import robosuite  # first: pamae.sim sets robosuite's options before its import
 from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import (
-    GRIPPER_CLOSE,
-    GRIPPER_OPEN,
-    ScriptedExpert,
-    rotation_error,
-    servo_action,
-    yaw_down,
-)
+from pamae.tasks.expert import ScriptedExpert, rotation_error, servo_action, yaw_down
 from pamae.tasks.registry import register
 
 ASSET = Path(__file__).parent / "assets" / "drawer_cycle_cabinet.xml"

@@ -19,8 +19,6 @@ from pamae.tasks.base import PamaeTask
 
 POS_FULL_SCALE = 0.05  # m per control step at action 1.0 (OSC_POSE output_max)
 ROT_FULL_SCALE = 0.5  # rad per control step at action 1.0
-GRIPPER_OPEN = -1.0
-GRIPPER_CLOSE = 1.0
 
 # eef frame of the Panda pointing straight down; the fingers open along the grip site's x axis,
 # so at yaw 0 they close along world x (the home pose is about yaw_down(pi / 2))

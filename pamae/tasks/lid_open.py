@@ -18,15 +18,9 @@ from pathlib import Path
 import numpy as np
 from robosuite.models.objects import BoxObject, MujocoXMLObject
 
+from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
 from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import (
-    GRIPPER_CLOSE,
-    GRIPPER_OPEN,
-    ScriptedExpert,
-    rotation_error,
-    servo_action,
-    yaw_down,
-)
+from pamae.tasks.expert import ScriptedExpert, rotation_error, servo_action, yaw_down
 from pamae.tasks.registry import register
 
 ASSETS = Path(__file__).parent / "assets"

@@ -6,7 +6,6 @@ also registers the env classes with robosuite (its metaclass does that on class 
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,13 +50,3 @@ def make_env(task_id: str, **env_kwargs: Any) -> PamaeTask:
     """Build a task env through robosuite.make, the same path a user takes."""
     spec = get_task(task_id)
     return robosuite.make(spec.env_name, **env_kwargs)
-
-
-def add_randomization_argument(parser: argparse.ArgumentParser) -> None:
-    """`--randomization`, shared by every command that builds a task env (collect, eval, check)."""
-    parser.add_argument(
-        "--randomization",
-        type=float,
-        default=1.0,
-        help="task randomization factor in (0, 1] (default 1: the full task)",
-    )

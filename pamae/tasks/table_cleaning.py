@@ -13,15 +13,9 @@ from typing import ClassVar
 import numpy as np
 from robosuite.models.objects import BallObject, BoxObject, CompositeObject, CylinderObject, MujocoObject
 
+from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
 from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import (
-    DOWN,
-    GRIPPER_CLOSE,
-    GRIPPER_OPEN,
-    ScriptedExpert,
-    servo_action,
-    yaw_down,
-)
+from pamae.tasks.expert import DOWN, ScriptedExpert, servo_action, yaw_down
 from pamae.tasks.registry import register
 
 # ----- scene geometry (metres, world frame; the table top is at z = TABLE_TOP) ---------------

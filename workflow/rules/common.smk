@@ -1,4 +1,7 @@
 # Shared helpers: config validation, the selected scale, and the package files each job runs.
+# Every job runs `pamae <step> --config {params.config} --scale {params.scale}` and reads its
+# settings from that config; the settings it reads are also params of its rule (unused in the
+# command), so that changing one of them reruns exactly the jobs that read it.
 import json
 import sys
 
@@ -16,9 +19,9 @@ if (_ENV_BIN / "pamae").is_file():
 from pamae import controls  # noqa: E402
 from pamae.cli import COMMANDS  # noqa: E402
 from pamae.code_inputs import code_inputs  # noqa: E402
-from pamae.config import ConfigError, validate_config  # noqa: E402
+from pamae.config import ConfigError, methods_of_kind, validate_config  # noqa: E402
 
-try:
+try:  # also fills in the schema's defaults: every default lives there
     validate_config(config, source="config (config.yaml + --config)")
 except ConfigError as err:
     raise WorkflowError(str(err)) from None
@@ -38,12 +41,12 @@ def reported(path, caption, category):
 
 def resources_of(rule_name):
     """What a job of `rule_name` asks a scheduler for at this scale: scales.<S>.resources."""
-    table = SCALE_CFG.get("resources", {})
+    table = SCALE_CFG["resources"]
     return {**table.get("default", {}), **table.get(rule_name, {})}
 
 
-# task randomization factor of demos and trials; absent means the full task (the schema default)
-RANDOMIZATION = SCALE_CFG["data"].get("randomization", 1.0)
+# task randomization factor of demos and trials
+RANDOMIZATION = SCALE_CFG["data"]["randomization"]
 REPO = Path(workflow.basedir)
 # used only with --software-deployment-method conda (e.g. on a cluster); local runs use the venv
 CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")
@@ -74,6 +77,7 @@ EVAL_CODE = command_code("eval")
 # every method is evaluated and reported; the positive controls (kind control) are never trained
 METHODS = list(config["methods"])
 TRAINED_METHODS = controls.trained_methods(config)
+PAMAE_METHODS = methods_of_kind(config, "pamae")  # the routing table and the expert-usage figure
 SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
 
@@ -92,14 +96,17 @@ def action_noise(method):
 
 
 def as_json(value):
-    """A stable string of config blocks; as a param, changing them reruns the jobs that use them."""
+    """A stable string of config blocks (mappings in key order: lists keep an order that matters);
+    as a param, changing them reruns the jobs that use them."""
     return json.dumps(value, sort_keys=True)
 
 
-# The merged configuration (config.yaml + --config overrides) that `pamae train` reads. It is not
-# an input: each job names the blocks it uses in its params, so only the affected jobs rerun.
+# The merged configuration (config.yaml + --config overrides, the schema's defaults filled in) that
+# every job reads (--config). It is not an input: each job names the settings it reads in its
+# params, so only the affected jobs rerun. Written in the config's own order, which the report's
+# tables and the methods' order follow.
 RESOLVED_CONFIG = Path(RESULTS) / "config.yaml"
-_resolved = yaml.safe_dump(dict(config), sort_keys=True)
+_resolved = yaml.safe_dump(dict(config), sort_keys=False)
 
 
 # Written when a run starts, not when the Snakefile is parsed: a dry run

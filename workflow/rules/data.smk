@@ -9,10 +9,14 @@ rule collect:
     wildcard_constraints:
         split="demos|pretrain_demos",
     params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        split=lambda w: w.split.removesuffix("_demos"),  # demos | pretrain
+        # what the job reads: scales.<S>.data or .data.pretrain, and data.max_attempts_factor
         episodes=lambda w: split_settings(w)["demos_per_task"],
         seed=lambda w: split_settings(w)["demo_seed_start"],
         max_attempts=lambda w: int(split_settings(w)["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
-        randomization=lambda w: split_settings(w).get("randomization", 1.0),
+        randomization=lambda w: split_settings(w)["randomization"],
     conda:
         CONDA_ENV
     benchmark:
@@ -22,9 +26,8 @@ rule collect:
     resources:
         **resources_of("collect"),
     shell:
-        "pamae collect --task {wildcards.task} --episodes {params.episodes} --seed {params.seed}"
-        " --max-attempts {params.max_attempts} --randomization {params.randomization}"
-        " --out {output} --overwrite > {log} 2>&1"
+        "pamae collect --config {params.config} --scale {params.scale} --split {params.split}"
+        " --task {wildcards.task} --out {output} --overwrite > {log} 2>&1"
 
 
 rule render:
@@ -36,7 +39,9 @@ rule render:
     wildcard_constraints:
         rendered="rendered|pretrain_rendered",
     params:
-        size=SCALE_CFG["data"]["image_size"],
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        size=SCALE_CFG["data"]["image_size"],  # what the job reads
     conda:
         CONDA_ENV
     benchmark:
@@ -46,7 +51,8 @@ rule render:
     resources:
         **resources_of("render"),
     shell:
-        "pamae render --demos {input.demos} --out {output} --size {params.size} --overwrite > {log} 2>&1"
+        "pamae render --config {params.config} --scale {params.scale} --demos {input.demos} --out {output}"
+        " --overwrite > {log} 2>&1"
 
 
 rule label:
@@ -56,7 +62,9 @@ rule label:
     output:
         f"{RESULTS}/labels/{{task}}.parquet",
     params:
-        delta_g=config["phase_labels"]["delta_g"],
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        delta_g=config["phase_labels"]["delta_g"],  # what the job reads
         delta_v=config["phase_labels"]["delta_v"],
         delta_c=config["phase_labels"]["delta_c"],
     conda:
@@ -68,8 +76,8 @@ rule label:
     resources:
         **resources_of("label"),
     shell:
-        "pamae label --demos {input.demos} --out {output} --delta-g {params.delta_g}"
-        " --delta-v {params.delta_v} --delta-c {params.delta_c} --overwrite > {log} 2>&1"
+        "pamae label --config {params.config} --scale {params.scale} --demos {input.demos} --out {output}"
+        " --overwrite > {log} 2>&1"
 
 
 rule data_summary:
@@ -80,7 +88,8 @@ rule data_summary:
     output:
         reported(f"{REPORTS}/data_summary.csv", "data", "Data"),
     params:
-        scale=SCALE,
+        config=RESOLVED_CONFIG,
+        scale=SCALE,  # written into the table
     conda:
         CONDA_ENV
     log:
@@ -88,8 +97,8 @@ rule data_summary:
     resources:
         **resources_of("data_summary"),
     shell:
-        "pamae data-summary --demos {input.demos} --labels {input.labels} --scale {params.scale}"
-        " --out {output} > {log} 2>&1"
+        "pamae data-summary --config {params.config} --scale {params.scale} --demos {input.demos}"
+        " --labels {input.labels} --out {output} > {log} 2>&1"
 
 
 rule contact_sheet:
@@ -99,6 +108,9 @@ rule contact_sheet:
         code=command_code("contact-sheet"),
     output:
         reported(f"{REPORTS}/figures/tasks.png", "data", "Data"),
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
     conda:
         CONDA_ENV
     log:
@@ -106,4 +118,5 @@ rule contact_sheet:
     resources:
         **resources_of("contact_sheet"),
     shell:
-        "pamae contact-sheet --demos {input.demos} --labels {input.labels} --out {output} > {log} 2>&1"
+        "pamae contact-sheet --config {params.config} --scale {params.scale} --demos {input.demos}"
+        " --labels {input.labels} --out {output} > {log} 2>&1"

@@ -10,17 +10,18 @@ rule evaluate:
         episodes=f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}.parquet",
         routing=f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}.routing.parquet",
     params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        device=DEVICE,
+        # what the job reads (pamae eval's SETTINGS and the method's action noise)
         trials=SCALE_CFG["eval"]["trials"],
         execute=SCALE_CFG["eval"]["execute"],
-        max_steps=(
-            f"--max-steps {SCALE_CFG['eval']['max_steps']}" if SCALE_CFG["eval"].get("max_steps") else ""
-        ),
+        max_steps=SCALE_CFG["eval"]["max_steps"],
         seed_start=config["eval_seed_start"],
         randomization=RANDOMIZATION,
         labels=config["phase_labels"],
         action_noise=lambda w: action_noise(w.method),
-        batch=f"--batch {SCALE_CFG['eval']['batch']}" if SCALE_CFG["eval"].get("batch") else "",
-        device=DEVICE,
+        batch=SCALE_CFG["eval"]["batch"],
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
@@ -30,12 +31,9 @@ rule evaluate:
     resources:
         **resources_of("evaluate"),
     shell:
-        "pamae eval --policy {input.train}/model.pt --method {wildcards.method} --task {wildcards.task}"
-        " --seed {wildcards.seed} --trials {params.trials} --execute {params.execute} {params.max_steps}"
-        " --eval-seed-start {params.seed_start} --randomization {params.randomization} --delta-g {params.labels[delta_g]}"
-        " --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]} --action-noise {params.action_noise}"
-        " {params.batch} --device {params.device} --out {output.episodes} --routing-out {output.routing}"
-        " > {log} 2>&1"
+        "pamae eval --config {params.config} --scale {params.scale} --policy {input.train}/model.pt"
+        " --method {wildcards.method} --task {wildcards.task} --seed {wildcards.seed} --device {params.device}"
+        " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
 
 
 rule method_summary:
@@ -46,6 +44,9 @@ rule method_summary:
         code=code("summarize.py", "report.py", "metrics.py"),
     output:
         f"{RESULTS}/methods/{{method}}/summary.csv",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
     log:
         f"{RESULTS}/logs/method_summary/{{method}}.log",
     conda:
@@ -53,4 +54,5 @@ rule method_summary:
     resources:
         **resources_of("method_summary"),
     shell:
-        "pamae method-summary --episodes {input.episodes} --out {output} > {log} 2>&1"
+        "pamae method-summary --config {params.config} --scale {params.scale} --episodes {input.episodes}"
+        " --out {output} > {log} 2>&1"

@@ -19,9 +19,13 @@ rule report:
         claims=reported(f"{REPORTS}/claims.csv", "claims", "Claims"),
         comparison=reported(f"{REPORTS}/comparison.md", "comparison", "Claims"),
     params:
-        scale=SCALE,
+        config=RESOLVED_CONFIG,
+        scale=SCALE,  # the headings
         paper=lambda w, input: Path(input.paper[0]).parent,
         out_dir=lambda w, output: Path(output.table1).parent,
+        # what the job reads: the tables' methods and labels in order, the PAMAE variants
+        layout=as_json([list(config["report"]["table1"].items()), list(config["report"]["table2"].items())]),
+        pamae=PAMAE_METHODS,
     log:
         f"{RESULTS}/logs/report.log",
     conda:
@@ -29,8 +33,8 @@ rule report:
     resources:
         **resources_of("report"),
     shell:
-        "pamae report --episodes {input.episodes} --routing {input.routing} --paper {params.paper}"
-        " --scale {params.scale} --out-dir {params.out_dir} > {log} 2>&1"
+        "pamae report --config {params.config} --scale {params.scale} --episodes {input.episodes}"
+        " --routing {input.routing} --paper {params.paper} --out-dir {params.out_dir} > {log} 2>&1"
 
 
 rule params_table:
@@ -63,8 +67,11 @@ rule figures:
         usage=reported(f"{REPORTS}/figures/expert_usage.png", "figures", "Figures"),
         curves=reported(f"{REPORTS}/figures/training_curves.png", "figures", "Figures"),
     params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
         losses=lambda w, input: [f"{run}/losses.csv" for run in input.losses],
         out_dir=lambda w, output: Path(output.success).parent,
+        pamae=PAMAE_METHODS,  # what the job reads: the expert-usage figure's rows
     log:
         f"{RESULTS}/logs/figures.log",
     conda:
@@ -72,5 +79,5 @@ rule figures:
     resources:
         **resources_of("figures"),
     shell:
-        "pamae figures --success {input.success} --routing {input.routing} --losses {params.losses}"
-        " --out-dir {params.out_dir} > {log} 2>&1"
+        "pamae figures --config {params.config} --scale {params.scale} --success {input.success}"
+        " --routing {input.routing} --losses {params.losses} --out-dir {params.out_dir} > {log} 2>&1"

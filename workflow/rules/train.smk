@@ -5,14 +5,14 @@
 # demos minus their validation episodes. Fine-tuning writes validation L_fm along the run.
 PRETRAIN_SPLIT = "pretrain_rendered" if SCALE_CFG["data"].get("pretrain") else "rendered"
 PRETRAIN_HOLDOUT = "--holdout-episodes 0" if PRETRAIN_SPLIT == "pretrain_rendered" else ""
-# scales.<S>.device (schema default auto) and train.processes (default 1): more than one process
-# starts the job under torchrun, data-parallel (pamae.distributed; docs/gpu.md)
-DEVICE = SCALE_CFG.get("device", "auto")
+# scales.<S>.device and train.processes: more than one process starts the job under torchrun,
+# data-parallel (pamae.distributed; docs/gpu.md)
+DEVICE = SCALE_CFG["device"]
 # A job trains in results/<scale>/partial/... and moves it to its output when complete: Snakemake
 # deletes the output of a killed job, not this, so the rerun resumes from the last checkpoint
 # when the settings and code are unchanged (pamae train --work-dir), instead of from step 0.
 PARTIAL = f"{RESULTS}/partial"
-PROCESSES = SCALE_CFG["train"].get("processes", 1)
+PROCESSES = SCALE_CFG["train"]["processes"]
 TRAIN_COMMAND = (
     "pamae train" if PROCESSES == 1 else f"torchrun --standalone --nproc-per-node {PROCESSES} -m pamae train"
 )

@@ -9,6 +9,9 @@ rule validation_report:
     output:
         table=reported(f"{REPORTS}/validation.csv", "validation", "Validation"),
         figure=reported(f"{REPORTS}/figures/validation_curves.png", "validation", "Validation"),
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
     log:
         f"{RESULTS}/logs/validation_report.log",
     conda:
@@ -16,4 +19,5 @@ rule validation_report:
     resources:
         **resources_of("validation_report"),
     shell:
-        "pamae validation-report --runs {input.runs} --out {output.table} --figure {output.figure} > {log} 2>&1"
+        "pamae validation-report --config {params.config} --scale {params.scale} --runs {input.runs}"
+        " --out {output.table} --figure {output.figure} > {log} 2>&1"

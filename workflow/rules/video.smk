@@ -1,12 +1,9 @@
 # Rollout videos: per method of `videos.methods` and task, the first successful and the first
 # failed evaluation trial by trial seed over the evaluated seeds, replayed exactly as `pamae eval`
-# ran them (same checkpoint, trial seed, E, time limit, randomization and action noise: the
-# evaluate rule's own params). Each job writes one directory: success.mp4 / failure.mp4 where
+# ran them (same checkpoint, trial seed, E, time limit, randomization and action noise, read from
+# the same config: the evaluate rule's own params). Each job writes one directory: success.mp4 / failure.mp4 where
 # such a trial exists, a .json beside each (replay_matches) and index.csv (a row per outcome).
-VIDEOS = config.get("videos", {"methods": []})  # the block is optional: absent, no videos
-for _method in VIDEOS["methods"]:
-    if _method not in config["methods"]:
-        raise WorkflowError(f"videos.methods: {_method!r} is not a method of `methods:`")
+VIDEOS = config["videos"]  # absent from config.yaml, it has no methods: no videos
 # the evaluation outputs of one method and task, every seed; suffix "" or ".routing"
 EVALUATED = f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{{suffix}}.parquet"
 
@@ -28,14 +25,17 @@ rule video:
     wildcard_constraints:
         method="[a-z][a-z0-9_]*",
     params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
         policies=lambda w, input: [f"{train}/model.pt" for train in input.train],
+        # what the job reads: the trial's settings as the evaluate rule reads them, the video's own
         execute=rules.evaluate.params.execute,
         max_steps=rules.evaluate.params.max_steps,
         randomization=rules.evaluate.params.randomization,
         labels=rules.evaluate.params.labels,
         action_noise=rules.evaluate.params.action_noise,
-        size=VIDEOS.get("size"),
-        fps=VIDEOS.get("fps"),
+        size=VIDEOS["size"],
+        fps=VIDEOS["fps"],
     benchmark:
         f"{RESULTS}/benchmarks/video/{{method}}/{{task}}.tsv"
     log:
@@ -45,10 +45,9 @@ rule video:
     resources:
         **resources_of("video"),
     shell:
-        "pamae video --pick --policy {params.policies} --episodes {input.episodes} --method {wildcards.method}"
-        " --task {wildcards.task} --execute {params.execute} {params.max_steps} --randomization {params.randomization}"
-        " --delta-g {params.labels[delta_g]} --delta-v {params.labels[delta_v]} --delta-c {params.labels[delta_c]}"
-        " --action-noise {params.action_noise} --size {params.size} --fps {params.fps} --out-dir {output} > {log} 2>&1"
+        "pamae video --config {params.config} --scale {params.scale} --pick --policy {params.policies}"
+        " --episodes {input.episodes} --method {wildcards.method} --task {wildcards.task} --out-dir {output}"
+        " > {log} 2>&1"
 
 
 rule videos:

@@ -2,7 +2,8 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: PAMAE workflow configuration
 type: object
 additionalProperties: false
-required: [scale, published_scale, seed, tasks, eval_seed_start, phase_labels, scales, model_common, methods]
+required: [scale, published_scale, seed, tasks, eval_seed_start, phase_labels, scales, model_common, methods,
+           report]
 $defs:
   data:
     type: object
@@ -37,6 +38,7 @@ $defs:
       # per rule (`default` for the rest): what a job asks a scheduler for
       resources:
         type: object
+        default: {}
         propertyNames:
           enum: [default, collect, render, label, data_summary, contact_sheet, pretrain, finetune,
                  evaluate, method_summary, report, params_table, figures, validation_report, video]
@@ -57,8 +59,15 @@ $defs:
       seeds: {type: integer, minimum: 1}
       trials: {type: integer, minimum: 1}
       execute: {type: integer, minimum: 1}
-      max_steps: {type: [integer, "null"], minimum: 1}
-      batch: {type: [integer, "null"], minimum: 1}
+      # null: the task's own horizon
+      max_steps: {type: [integer, "null"], minimum: 1, default: null}
+      # trials run in lockstep by one job; null: all of them
+      batch: {type: [integer, "null"], minimum: 1, default: null}
+  # the report's method -> label tables (report.table1, report.table2), in display order
+  labels:
+    type: object
+    minProperties: 1
+    additionalProperties: {type: string, minLength: 1}
   model:
     type: object
     additionalProperties: false
@@ -188,12 +197,21 @@ properties:
     minProperties: 1
     propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
     additionalProperties: {$ref: "#/$defs/method"}
-  # optional: absent, the `videos` target has nothing to make
+  # the report's tables: which methods, in this order, under these names (method -> label);
+  # every name must be a method of `methods:`
+  report:
+    type: object
+    additionalProperties: false
+    required: [table1, table2]
+    properties:
+      table1: {$ref: "#/$defs/labels"}  # Table I: one row per method
+      table2: {$ref: "#/$defs/labels"}  # Table II: one column per method
+  # optional: absent (or without methods), the `videos` target has nothing to make
   videos:
     type: object
     additionalProperties: false
-    required: [methods, size, fps]
+    default: {}
     properties:
-      methods: {type: array, uniqueItems: true, items: {type: string}}
-      size: {type: integer, minimum: 16, maximum: 1024}
-      fps: {type: number, exclusiveMinimum: 0}
+      methods: {type: array, uniqueItems: true, items: {type: string}, default: []}
+      size: {type: integer, minimum: 16, maximum: 1024, default: 128}
+      fps: {type: number, exclusiveMinimum: 0, default: 20.0}

@@ -2,24 +2,19 @@
 
 Fine-tuning stacks the pair's frames as [prev; cur] (2B rows) with the same noise eps and
 flow time tau for both frames of a pair, so L_smooth compares pi_t and pi_{t-1} under equal
-(eps, tau). Every auxiliary term is computed and logged; each enters the total with its
-scheduled weight (schedule.py), so a lambda of 0 removes it (the -R / -P ablations).
+(eps, tau). The loss is L_fm plus the method kind's own terms (pamae.models.methods), each
+computed and logged and entering the total with its scheduled weight, so a lambda of 0
+removes it (the -R / -P ablations).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
 
-from pamae.models.backbone import pool_context
 from pamae.models.flow import flow_matching_loss, interpolate, sample_tau, target_velocity
+from pamae.models.methods.base import ContextFn, PairBatch
 from pamae.models.normalize import Normalizer
-from pamae.models.pamae import load_balance_loss, phase_loss, phase_priors, route_loss, smooth_loss
-from pamae.models.progress import ProgressExpert, forward_model_loss, progress_loss
 from pamae.models.vla import VLA
-
-ContextFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
 def draw_noise(
@@ -70,21 +65,8 @@ def finetune_loss(
     out = model.action(interpolate(chunk, noise, tau), tau, cond)
     terms = {"fm": flow_matching_loss(out.velocity, target_velocity(chunk, noise), frames["action_mask"])}
     method = model.method
-    if method.kind in ("pamae", "labeled"):
-        terms["phase"] = phase_loss(out.phase_logits, frames["phase"])
-    if method.kind == "pamae":
-        priors = phase_priors(method.experts, method.prior_primary, method.prior_secondary).to(out.pi.device)
-        terms["route"] = route_loss(out.pi, priors[frames["phase"]])
-        terms["smooth"] = smooth_loss(out.pi[b:], out.pi[:b])
-        terms["lb"] = load_balance_loss(out.pi)
-    if isinstance(model.action, ProgressExpert):
-        pooled_first = pool_context(*contexts(frames["first_index"]))
-        pooled_future = pool_context(*contexts(frames["future_index"]))
-        predicted_next = model.action.predict_next(cond.pooled, chunk)
-        terms["progress"] = progress_loss(
-            model.action.progress(pooled_first, cond.pooled), frames["progress"]
-        ) + progress_loss(model.action.progress(pooled_first, predicted_next), frames["future_progress"])
-        terms["forward"] = forward_model_loss(predicted_next, pooled_future)
+    batch = PairBatch(frames, cond, chunk, b, contexts)
+    terms.update(method.spec.aux_losses(model.action, method.params, out, batch))
     total = terms["fm"]
     for key, weight in weights.items():
         if weight != 0.0:

@@ -28,14 +28,25 @@ router reads ("retain explicit phase information").
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig, check_prior_masses
-from pamae.models.expert import ActionTrunk, Conditioning, DenseExpert, ExpertOutput, PhaseHead
-from pamae.models.phase import PHI_DIM
+from pamae.features import PHI_DIM
+from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig
+from pamae.models.expert import (
+    ActionModule,
+    ActionTrunk,
+    Conditioning,
+    DenseExpert,
+    ExpertOutput,
+    PhaseHead,
+    phase_loss,
+)
+from pamae.models.methods.base import MethodKind, PairBatch
+from pamae.models.methods.schedule import stage2_factor
 
 
 class ExpertHead(nn.Module):
@@ -147,12 +158,13 @@ def expert_hidden_size(
     return max(1, round((target - fixed - base) / per_hidden))
 
 
-class PamaeExpert(nn.Module):
+class PamaeExpert(ActionModule):
     def __init__(self, variant: str, cfg: ModelConfig, experts: int, top_k: int, param_ratio: float):
         super().__init__()
         if not 1 <= top_k <= experts:
             raise ValueError(f"top_k must be in [1, experts={experts}], got {top_k}")
         w = cfg.expert_width
+        self.cfg = cfg
         self.top_k = top_k
         self.sparse_dispatch = True
         # diagnostic: when set, these expert ids replace the top-k selection (see force_experts)
@@ -207,6 +219,24 @@ class PamaeExpert(nn.Module):
 # ----- priors and auxiliary losses (Sec. III-C) -------------------------------------------------
 
 
+def check_prior_masses(experts: int, primary: float, secondary: float) -> None:
+    """The phase priors p^(y) (pamae.phase_priors) fit: M >= 6, 0 < secondary < primary,
+    primary + secondary < 1, and the share (1 - primary - secondary) / (M - 2) of every other
+    expert below primary, so that expert m y is the unique argmax of row y."""
+    if experts < 2 * NUM_PHASES:
+        raise ValueError(
+            f"phase priors need at least {2 * NUM_PHASES} experts (a primary and a secondary per phase), "
+            f"got experts={experts}"
+        )
+    rest = (1.0 - primary - secondary) / (experts - 2)
+    if not (0.0 < secondary < primary and primary + secondary < 1.0 and rest < primary):
+        raise ValueError(
+            f"phase prior masses do not fit: prior_primary={primary}, prior_secondary={secondary} "
+            f"with experts={experts} (need 0 < prior_secondary < prior_primary, "
+            f"prior_primary + prior_secondary < 1, and the other experts' share {rest:.4g} < prior_primary)"
+        )
+
+
 def phase_priors(experts: int, primary: float, secondary: float) -> torch.Tensor:
     """p^(y) for y = 0, 1, 2 as rows of a (3, M) matrix: one primary expert per phase.
 
@@ -223,11 +253,6 @@ def phase_priors(experts: int, primary: float, secondary: float) -> torch.Tensor
     return priors
 
 
-def phase_loss(phase_logits: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
-    """L_phase = CE(Softmax(MLP_phase(r)), y), averaged over the batch."""
-    return F.cross_entropy(phase_logits, phase)
-
-
 def route_loss(pi: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """L_route = KL(pi || p^(y)) = sum_i pi_i log(pi_i / p_i), on the full softmax, batch mean."""
     return (pi * (pi.clamp_min(1e-12).log() - target.log())).sum(-1).mean()
@@ -242,6 +267,75 @@ def load_balance_loss(pi: torch.Tensor) -> torch.Tensor:
     """L_lb = KL(pi_bar || u), pi_bar = batch mean of pi, u uniform = sum_i pi_bar_i log(M pi_bar_i)."""
     pi_bar = pi.mean(0)
     return (pi_bar * (pi_bar.clamp_min(1e-12).log() + math.log(pi.shape[-1]))).sum()
+
+
+# ----- the method kind ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PamaeParams:
+    experts: int  # M
+    top_k: int  # k
+    param_ratio: float  # action module size / the dense expert's (paper: 450M / 300M)
+    upcycle_noise: float  # relative noise on the upcycled expert projections
+    prior_primary: float  # p^(y) on expert m y (one primary expert per phase)
+    prior_secondary: float  # p^(y) on expert m y + 1; the other M - 2 share the rest
+    stage1_fraction: float
+    anneal_fraction: float
+    anneal_to: float
+    lambda_b1: float  # Stage 1: L_fm + lambda_b1 L_lb
+    lambda_phase: float
+    lambda_route: float
+    lambda_smooth: float
+    lambda_lb: float
+
+
+class Pamae(MethodKind):
+    name = "pamae"
+    Params = PamaeParams
+    terms = ("phase", "route", "smooth", "lb")
+    new_heads = ("router.", "phase_head.")
+
+    def check(self, params: PamaeParams) -> None:
+        check_prior_masses(params.experts, params.prior_primary, params.prior_secondary)
+
+    def build(self, backbone: str, cfg: ModelConfig, params: PamaeParams) -> nn.Module:
+        return PamaeExpert(backbone, cfg, params.experts, params.top_k, params.param_ratio)
+
+    def init_from_dense(
+        self,
+        action: nn.Module,
+        dense: dict[str, torch.Tensor],
+        params: PamaeParams,
+        generator: torch.Generator,
+    ) -> None:
+        """Upcycle: the trunk copied, the output projection copied into every expert with noise."""
+        expert = DenseExpert(action.trunk.variant, action.cfg)
+        expert.load_state_dict(dense)
+        action.upcycle(expert, params.upcycle_noise, generator)
+
+    def loss_weights(self, params: PamaeParams, step: int, total: int) -> dict[str, float]:
+        factor = stage2_factor(step, total, params.stage1_fraction, params.anneal_fraction, params.anneal_to)
+        if factor is None:
+            return {"phase": 0.0, "route": 0.0, "smooth": 0.0, "lb": params.lambda_b1}
+        return {
+            "phase": params.lambda_phase * factor,
+            "route": params.lambda_route * factor,
+            "smooth": params.lambda_smooth,
+            "lb": params.lambda_lb * factor,
+        }
+
+    def aux_losses(
+        self, action: nn.Module, params: PamaeParams, out: ExpertOutput, batch: PairBatch
+    ) -> dict[str, torch.Tensor]:
+        phase = batch.frames["phase"]
+        priors = phase_priors(params.experts, params.prior_primary, params.prior_secondary).to(out.pi.device)
+        return {
+            "phase": phase_loss(out.phase_logits, phase),
+            "route": route_loss(out.pi, priors[phase]),
+            "smooth": smooth_loss(out.pi[batch.pairs :], out.pi[: batch.pairs]),
+            "lb": load_balance_loss(out.pi),
+        }
 
 
 # ----- diagnostics ------------------------------------------------------------------------------

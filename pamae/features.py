@@ -1,4 +1,7 @@
-"""The execution descriptor phi_t of PAMAE's routing feature (paper Sec. III-B).
+"""Robot-side features that tasks, data and models share (the ground floor: imports no pamae module).
+
+The sizes of the robot state s_t and action a_t, and the execution descriptor phi_t of PAMAE's
+routing feature (paper Sec. III-B):
 
     phi_t = [g_t, dg_t = g_t - g_{t-1}, ||a_{t-1}^arm||_2, rho_t],   rho_t = min(t / T95, 1)
 
@@ -21,6 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
+STATE_DIM = 11  # eef position (3), eef rotation 6-D (6), the two finger joints (2)
+ACTION_DIM = 7  # OSC_POSE delta: 3 position + 3 rotation, then the gripper command
+GRIPPER_OPEN = -1.0  # the gripper command a_t[6] that opens the fingers
+GRIPPER_CLOSE = 1.0  # and that closes them
+NUM_PHASES = 3  # rule-based phase labels y in {0, 1, 2}
 PHI_DIM = 4
 ARM_DIMS = 6  # a_t[:6] arm command, a_t[6] gripper command; ||a_{t-1}|| is over the arm only
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)

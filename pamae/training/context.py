@@ -8,12 +8,11 @@ index. `LiveContext` runs the backbone on demand; both give the same tensors (a 
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import torch
 
+from pamae.atomic import atomic_file
 from pamae.data.dataset import FrameDataset
 from pamae.device import to_device
 from pamae.models.normalize import Normalizer
@@ -96,16 +95,9 @@ def cache_file(cache_dir: Path, key: str, fingerprint: str) -> Path:
 
 
 def save_cache(path: Path, cache: ContextCache) -> None:
-    """Atomic write (temporary file + rename): parallel fine-tunes may race to write it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    """Atomic, and `shared`: parallel fine-tunes may race to write the same file."""
+    with atomic_file(Path(path), overwrite=True, shared=True) as tmp:
         torch.save(cache.to_dict(), tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def load_cache(path: Path, rows: int) -> ContextCache:

@@ -15,18 +15,24 @@ and the guidance scale s is a config value.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
+from torch import nn
 
+from pamae.models.backbone import pool_context
 from pamae.models.config import ACTION_DIM, ModelConfig
 from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput
 from pamae.models.flow import predicted_clean
 from pamae.models.layers import MLP
+from pamae.models.methods.base import MethodKind, PairBatch
 
 
 class ProgressExpert(DenseExpert):
-    def __init__(self, variant: str, cfg: ModelConfig):
+    def __init__(self, variant: str, cfg: ModelConfig, guidance_scale: float):
         super().__init__(variant, cfg)
+        self.guidance_scale = guidance_scale
         d = cfg.width
         self.progress_head = MLP(2 * d, d, 1)
         self.forward_model = MLP(d + cfg.horizon * ACTION_DIM, d, d)
@@ -38,6 +44,14 @@ class ProgressExpert(DenseExpert):
     def predict_next(self, pooled: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
         """F(h_t^pool, a_chunk): the pooled context expected after executing the chunk."""
         return pooled + self.forward_model(torch.cat([pooled, chunk.flatten(1)], dim=-1))
+
+    def sampling_velocity(
+        self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor | None
+    ) -> ExpertOutput:
+        """Guided by the progress head when the episode's h_0^pool is given."""
+        if pooled_first is None:
+            return self(z, tau, cond)
+        return self.guided_velocity(z, tau, cond, pooled_first, self.guidance_scale)
 
     def guided_velocity(
         self, z: torch.Tensor, tau: torch.Tensor, cond: Conditioning, pooled_first: torch.Tensor, scale: float
@@ -61,3 +75,40 @@ def progress_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor
 def forward_model_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """MSE between F(h_t, a_chunk) and the pooled context H steps later (end-clipped)."""
     return F.mse_loss(predicted, target)
+
+
+@dataclass(frozen=True)
+class ProgressParams:
+    lambda_progress: float
+    lambda_forward: float
+    guidance_scale: float  # s of the guidance at sampling
+
+
+class Progress(MethodKind):
+    name = "progress"
+    Params = ProgressParams
+    terms = ("progress", "forward")
+    new_heads = ("progress_head.", "forward_model.")
+    keeps_first_context = True
+    differentiates_at_sampling = True
+
+    def build(self, backbone: str, cfg: ModelConfig, params: ProgressParams) -> nn.Module:
+        return ProgressExpert(backbone, cfg, params.guidance_scale)
+
+    def loss_weights(self, params: ProgressParams, step: int, total: int) -> dict[str, float]:
+        return {"progress": params.lambda_progress, "forward": params.lambda_forward}
+
+    def aux_losses(
+        self, action: nn.Module, params: ProgressParams, out: ExpertOutput, batch: PairBatch
+    ) -> dict[str, torch.Tensor]:
+        """The progress head on the frame and on the forward model's prediction of the frame H
+        steps on; the forward model against that frame's pooled context."""
+        frames = batch.frames
+        pooled_first = pool_context(*batch.contexts(frames["first_index"]))
+        pooled_future = pool_context(*batch.contexts(frames["future_index"]))
+        predicted_next = action.predict_next(batch.cond.pooled, batch.chunk)
+        progress = progress_loss(action.progress(pooled_first, batch.cond.pooled), frames["progress"])
+        progress = progress + progress_loss(
+            action.progress(pooled_first, predicted_next), frames["future_progress"]
+        )
+        return {"progress": progress, "forward": forward_model_loss(predicted_next, pooled_future)}

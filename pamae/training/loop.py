@@ -1,0 +1,283 @@
+"""The training loop of both stages: batches, noise, loss, optimizer steps, logs, checkpoints,
+validation, and the final model.pt."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+import yaml
+from tqdm import tqdm
+
+from pamae.atomic import atomic_file, check_replaceable
+from pamae.device import autocast, describe, to_device
+from pamae.distributed import World
+from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from pamae.models.config import ACTION_DIM, ModelConfig
+from pamae.models.methods import MethodConfig
+from pamae.models.vla import VLA
+from pamae.training.context import ContextCache
+from pamae.training.logs import LossLog, ValidationLog
+from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
+from pamae.training.run_dir import (
+    changed_settings,
+    finish_work_dir,
+    is_training_run,
+    plain,
+    prepare_out,
+    prepare_work_dir,
+    resume_point,
+    run_settings,
+    work_dir_of,
+)
+from pamae.training.setup import (
+    Setup,
+    check_init,
+    parameter_groups,
+    setup_finetune,
+    setup_pretrain,
+    write_pretrain_cache,
+)
+from pamae.training.streams import batch_indices, learning_rate, stream_seed
+from pamae.validation import frame_losses, frame_table
+
+
+def restore(path: Path, settings: dict, setup: Setup, optimizer) -> int:
+    """Load model, optimizer and RNG from a checkpoint of this same run; returns its step."""
+    state = load_checkpoint(path)
+    changed = changed_settings(state.get("settings"), settings)
+    if changed:
+        raise CheckpointError(
+            f"{path} belongs to another run: its settings differ in {', '.join(changed)}; "
+            "pass --overwrite to start over"
+        )
+    setup.model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["rng"]["torch"])
+    return int(state["step"])
+
+
+class StageLoss(torch.nn.Module):
+    """The stage's loss as a module's forward, so DistributedDataParallel can wrap it (its
+    gradient hooks are armed by the forward call); without torchrun it is called directly.
+
+    Under torchrun, L_fm's gradient is reweighted by this slice's share of the batch's valid
+    chunk steps (a masked mean is not the mean of the slices' masked means), so the averaged
+    gradient of L_fm is the whole batch's (and the logged L_fm, a mean over the processes, too)."""
+
+    def __init__(self, model: VLA, setup: Setup, finetuning: bool, world: World):
+        super().__init__()
+        self.model, self.setup, self.finetuning, self.world = model, setup, finetuning, world
+
+    def forward(self, batch: dict, noise: torch.Tensor, tau: torch.Tensor, weights: dict):
+        if not self.finetuning:
+            loss, terms = pretrain_loss(self.model, batch, self.setup.normalizer, noise, tau)
+            mask = batch["action_mask"]
+        else:
+            loss, terms = finetune_loss(
+                self.model, batch, self.setup.contexts, self.setup.normalizer, weights, noise, tau
+            )
+            mask = torch.cat([batch["prev"]["action_mask"], batch["cur"]["action_mask"]])
+        if self.world.distributed:
+            share = self.world.share(mask.sum().float().clamp_min(1.0))
+            loss = loss + (share - 1.0) * terms["fm"]
+            terms = {**terms, "fm": share * terms["fm"]}  # its mean over the processes: the batch's L_fm
+        return loss, terms
+
+
+def distribute(loss_fn: StageLoss, world: World, device: torch.device) -> torch.nn.Module:
+    if not world.distributed:
+        return loss_fn
+    # sparse experts leave the unselected ones without gradient: find_unused_parameters
+    return torch.nn.parallel.DistributedDataParallel(
+        loss_fn,
+        device_ids=[device.index] if device.type == "cuda" else None,
+        find_unused_parameters=True,
+        broadcast_buffers=False,
+    )
+
+
+def train_run(
+    args: argparse.Namespace,
+    config: dict,
+    scale: str,
+    method: MethodConfig,
+    train: dict,
+    device: torch.device,
+    dtype: torch.dtype | None,
+    world: World,
+) -> None:
+    cfg = ModelConfig.from_config(config, scale)
+    init = load_checkpoint(args.init) if args.stage == "finetune" else None
+    if init is not None:
+        check_init(args, init, method, cfg, scale)
+    settings = run_settings(args, scale, method, cfg, train)
+    if args.overwrite and args.out.exists():
+        check_replaceable(args.out, is_training_run, "a training run")
+        inputs = [*args.demos, *(args.labels or []), *([args.init] if args.init else [])]
+        inside = [path for path in inputs if Path(path).resolve().is_relative_to(args.out.resolve())]
+        if inside:
+            raise ValueError(
+                f"--overwrite refuses to replace {args.out}: it holds {inside[0]}, an input of this run"
+            )
+    work_dir = work_dir_of(args)
+    work = work_dir or args.out  # where this run writes; moved to OUT at the end
+    with world.main_first():  # rank 0 prepares OUT (and writes context caches) before the others read
+        if world.main:
+            resume_from = prepare_out(args) if work_dir is None else prepare_work_dir(args, work, settings)
+        else:
+            resume_from = resume_point(work) if args.resume or work_dir else None
+        if resume_from is not None and resume_from.name == "model.pt":
+            return
+        torch.manual_seed(args.seed)
+        holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
+        try:
+            if init is None:
+                setup = setup_pretrain(args, method, cfg, holdout, device)
+            else:
+                setup = setup_finetune(args, method, cfg, init, train, holdout, device)
+        except BaseException:
+            if world.main and resume_from is None and work.is_dir() and not any(work.iterdir()):
+                work.rmdir()  # an input error leaves no empty OUT that a rerun would call "already exists"
+            raise
+    model = setup.model
+    if isinstance(setup.contexts, ContextCache):
+        setup.contexts = setup.contexts.on(device)
+    if isinstance(setup.val_contexts, ContextCache):
+        setup.val_contexts = setup.val_contexts.on(device)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
+    optimizer = torch.optim.AdamW(groups, weight_decay=train["weight_decay"])
+    total, batch_size = int(train["steps"]), int(train["batch_size"])
+    stop = total if args.until is None else min(args.until, total)
+    rows = world.rows(batch_size)
+    start = 0 if resume_from is None else restore(resume_from, settings, setup, optimizer)
+    if world.main:
+        print(f"{describe(device, dtype)}, {world.size} process(es)", file=sys.stderr)
+        if start:
+            print(f"resuming {work} at step {start}/{total}", file=sys.stderr)
+        run_args = {k: plain(v) for k, v in vars(args).items() if not callable(v)}
+        (work / "config.yaml").write_text(
+            yaml.safe_dump({"args": run_args, "config": config}, sort_keys=False)
+        )
+
+    def payload(step: int) -> dict:
+        return {
+            "model": {key: value.cpu() for key, value in model.state_dict().items()},
+            "optimizer": optimizer.state_dict(),
+            "step": step,
+            "total_steps": total,
+            "rng": {"torch": torch.get_rng_state()},
+            "config": config,
+            "scale": scale,
+            "stage": args.stage,
+            "seed": args.seed,
+            "method": method.to_dict(),
+            "model_config": cfg.to_dict(),
+            "normalizer": setup.normalizer.to_dict(),
+            "t95": setup.t95,
+            "vocab": setup.tokenizer.vocab,
+            "image_size": setup.image_size,
+            "demos": plain(args.demos),
+            "labels": plain(args.labels or []),
+            "init": str(args.init or ""),
+            "settings": settings,
+        }
+
+    log = LossLog(work / "losses.csv", start) if world.main else None
+    val_log = ValidationLog(work / "validation.csv", start) if world.main else None
+
+    def score():
+        """val_fm of every held-out frame, as a table (None without held-out episodes)."""
+        if setup.validation is None:
+            return None
+        losses = frame_losses(model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer)
+        return frame_table(setup.dataset, setup.validation, losses)
+
+    def validate(step: int):
+        """Score the held-out frames and log their per-task means at `step` (rank 0 only)."""
+        table = score() if world.main else None
+        if table is not None:
+            val_log.add(step, table)
+        return table
+
+    if start == 0:
+        validate(0)
+    model.train()
+    engine = distribute(StageLoss(model, setup, init is not None, world), world, device)
+    last_good, t0, final_table = start, time.time(), None
+    bar = tqdm(
+        range(start, stop),
+        initial=start,
+        total=total,
+        desc=f"{args.stage} {method.name}",
+        mininterval=2.0,
+        disable=not world.main,
+    )
+    for step in bar:
+        factor = learning_rate(step, total, 1.0, int(train["warmup_steps"]))
+        for group in optimizer.param_groups:
+            group["lr"] = group["base_lr"] * factor
+        lr = train["lr"] * factor
+        # the global batch and its noise, the same in every process; this process takes `rows`
+        index = batch_indices(args.seed, step, len(setup.dataset), batch_size)[rows]
+        noise, tau = draw_noise(
+            batch_size,
+            cfg.horizon,
+            ACTION_DIM,
+            torch.Generator().manual_seed(stream_seed(args.seed, 2, step)),
+        )
+        batch = to_device(setup.dataset.__getitems__(index.tolist()), device)
+        weights = {} if init is None else method.loss_weights(step, total)
+        with autocast(device, dtype):
+            loss, terms = engine(batch, noise[rows].to(device), tau[rows].to(device), weights)
+        if not torch.isfinite(loss):
+            if world.main:
+                log.add(step, lr, loss.item(), terms, weights)
+                log.flush()
+            values = ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
+            raise FloatingPointError(
+                f"{work}: non-finite loss at step {step} ({values}); training stopped. "
+                f"The last good checkpoint, {work / 'last.pt'} (step {last_good}), is untouched."
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, train["grad_clip"])
+        optimizer.step()
+        if step % train["log_every"] == 0 or step + 1 == total:
+            logged = world.mean(torch.stack([loss.detach(), *(v.detach() for v in terms.values())]))
+            if world.main:
+                log.add(step, lr, logged[0].item(), dict(zip(terms, logged[1:], strict=True)), weights)
+                bar.set_postfix(loss=f"{logged[0].item():.4f}", refresh=False)
+        regular = (step + 1) % train["checkpoint_every"] == 0 or step + 1 == total
+        if (regular or step + 1 == stop) and world.main:
+            # fine-tuning validates at every checkpoint (cached context: about a second);
+            # pretraining, whose validation runs the backbone on the images, at the end only
+            if regular and (init is not None or step + 1 == total):
+                final_table = validate(step + 1)
+            log.flush()
+            val_log.flush()
+            save_checkpoint(work / "last.pt", payload(step + 1))
+            last_good = step + 1
+    bar.close()
+    if not world.main:
+        return
+    frames = (stop - start) * batch_size * (1 if init is None else 2)
+    print(f"{args.stage} {method.name}: {frames / max(time.time() - t0, 1e-9):.1f} frames/s", file=sys.stderr)
+    if stop < total:
+        print(f"stopped at step {stop}/{total} (--until); continue with --resume", file=sys.stderr)
+        return
+    final = payload(total)
+    if setup.validation is not None:
+        if start == total:  # resumed a finished run: score the final model once more
+            final_table = score()
+        with atomic_file(work / "validation_frames.parquet", overwrite=True) as tmp:
+            final_table.to_parquet(tmp, index=False)
+    if init is None:
+        write_pretrain_cache(setup, work / "context_cache")
+    save_checkpoint(work / "model.pt", final)
+    if work_dir is not None:
+        finish_work_dir(work, args.out)

@@ -1,0 +1,177 @@
+"""What a training stage starts from: the model, normalizer, tokenizer, datasets and (fine-tuning)
+the frozen backbone's context cache, for pretraining and for fine-tuning."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from pamae.data.dataset import DemoData, FrameDataset, PairDataset, store_fingerprint
+from pamae.data.tokenizer import WordTokenizer
+from pamae.models.checkpoint import CheckpointError, check_finished
+from pamae.models.config import ModelConfig
+from pamae.models.methods import MethodConfig
+from pamae.models.normalize import Normalizer
+from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
+from pamae.training.context import (
+    ContextCache,
+    LiveContext,
+    backbone_digest,
+    cache_file,
+    compute_contexts,
+    concat_caches,
+    load_cache,
+    save_cache,
+)
+from pamae.training.streams import stream_seed
+from pamae.validation import ValidationSet
+
+NORMALIZATION = {"pi0": "zscore", "pi05": "quantile"}
+
+
+def parameter_groups(model: VLA, lr: float, head_lr: float) -> list[dict]:
+    """Trainable parameters in two groups: those that start from pretrained weights (lr) and the
+    freshly initialized router and heads (head_lr), which have further to travel."""
+    pretrained, heads = [], []
+    new_heads = model.method.spec.new_heads
+    for name, param in model.action.named_parameters():
+        if param.requires_grad:
+            (heads if name.startswith(new_heads) else pretrained).append(param)
+    if next(model.backbone.parameters()).requires_grad:
+        pretrained = list(model.backbone.parameters()) + pretrained
+    groups = [{"params": pretrained, "lr": lr, "base_lr": lr}]
+    if heads:
+        groups.append({"params": heads, "lr": head_lr, "base_lr": head_lr})
+    return groups
+
+
+def build_cache(live: LiveContext, data: DemoData, files: list[Path]) -> ContextCache:
+    """h_t of every frame: read each store's cache file, computing (and writing) missing ones."""
+    parts = []
+    with tqdm(total=data.num_frames, desc="context cache", mininterval=5.0) as bar:
+        for source, path in zip(data.sources, files, strict=True):
+            if path.exists():
+                parts.append(load_cache(path, source.stop - source.start))
+                bar.update(source.stop - source.start)
+                continue
+            part = compute_contexts(live, source.start, source.stop, progress=bar.update)
+            save_cache(path, part)
+            parts.append(part)
+    return concat_caches(parts)
+
+
+@dataclass
+class Setup:
+    """What the training loop needs, built differently by the two stages."""
+
+    model: VLA
+    normalizer: Normalizer
+    tokenizer: WordTokenizer
+    data: DemoData
+    dataset: FrameDataset
+    t95: float
+    image_size: int
+    contexts: Callable | None = None  # fine-tuning: global frame index -> (h_t, mask)
+    validation: ValidationSet | None = None  # held-out frames, fixed noise and tau
+    val_contexts: Callable | None = None  # h_t of the validation frames (live in pretraining)
+
+
+def setup_pretrain(
+    args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, holdout: int, device: torch.device
+) -> Setup:
+    """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on the training
+    episodes of these demos."""
+    data = DemoData(args.demos, args.labels, load_images=True)
+    held = data.holdout(holdout)
+    tokenizer = WordTokenizer.build(data.instructions)
+    train_frames = data.frames_of(~held)
+    normalizer = Normalizer.fit(
+        NORMALIZATION[method.backbone], data.state[train_frames].numpy(), data.action[train_frames].numpy()
+    )
+    model = VLA(method, cfg, len(tokenizer)).to(device)
+    t95 = data.t95(~held)
+    dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
+    setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
+    if held.any():
+        setup.validation = ValidationSet.build(dataset, held)
+        setup.val_contexts = LiveContext(model, dataset, normalizer)
+    return setup
+
+
+def check_init(
+    args: argparse.Namespace, init: dict, method: MethodConfig, cfg: ModelConfig, scale: str
+) -> None:
+    where = f"--init {args.init}"
+    check_finished(init, where)
+    if init.get("stage") != "pretrain":
+        raise CheckpointError(f"{where}: expected a pretraining checkpoint, got stage {init.get('stage')!r}")
+    if init["method"]["backbone"] != method.backbone:
+        raise CheckpointError(
+            f"{where}: backbone {init['method']['backbone']!r}, "
+            f"but methods.{method.name}.backbone is {method.backbone!r}"
+        )
+    if init["model_config"] != cfg.to_dict():
+        raise CheckpointError(f"{where}: model sizes differ from scales.{scale}.model in {args.config}")
+
+
+def setup_finetune(
+    args: argparse.Namespace,
+    method: MethodConfig,
+    cfg: ModelConfig,
+    init: dict,
+    train: dict,
+    holdout: int,
+    device: torch.device,
+) -> Setup:
+    """The pretrained VLA with its action module replaced by the method's, backbone frozen;
+    vocabulary and normalizer come from pretraining, T95 from these demos' training episodes.
+    `action_init: fresh` keeps only the backbone: the action module starts from its own init."""
+    tokenizer = WordTokenizer(init["vocab"])
+    normalizer = Normalizer.from_dict(init["normalizer"])
+    model = VLA(method, cfg, len(tokenizer))
+    if train["action_init"] == "fresh":
+        backbone = {
+            k.removeprefix("backbone."): v for k, v in init["model"].items() if k.startswith("backbone.")
+        }
+        model.backbone.load_state_dict(backbone)
+    else:
+        load_pretrained(model, init["model"], torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)))
+    model.freeze_backbone()
+    model.to(device)  # the context cache below is computed on the device
+    files = None
+    if not args.live_context:
+        cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
+        key = backbone_digest(model, tokenizer.vocab)
+        files = [cache_file(cache_dir, key, store_fingerprint(root)) for root in args.demos]
+    data = DemoData(args.demos, args.labels, load_images=files is None or not all(f.exists() for f in files))
+    if not data.has_labels:
+        raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
+    held = data.holdout(holdout)
+    t95 = data.t95(~held)
+    dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
+    fit_phi_standardization(model, dataset.phi[dataset.items])  # phi mean/std of the training frames
+    live = LiveContext(model, dataset, normalizer) if data.images is not None else None
+    if files is None:
+        contexts = live
+    else:
+        contexts = build_cache(live, data, files)
+        data.images = None  # the cache replaces the images; free them
+    setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
+    if held.any():
+        setup.validation = ValidationSet.build(dataset, held)
+        setup.val_contexts = contexts
+    return setup
+
+
+def write_pretrain_cache(setup: Setup, cache_dir: Path) -> None:
+    """After pretraining, write the now-frozen backbone's context for the training stores, so
+    the fine-tuning runs of this backbone read it instead of recomputing it."""
+    setup.model.freeze_backbone()
+    key = backbone_digest(setup.model, setup.tokenizer.vocab)
+    files = [cache_file(cache_dir, key, source.fingerprint) for source in setup.data.sources]
+    build_cache(LiveContext(setup.model, setup.dataset, setup.normalizer), setup.data, files)
