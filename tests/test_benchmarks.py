@@ -193,3 +193,16 @@ def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_
     ]
     parts = dict(re.findall(r"(env building|rendering|policy inference|env steps) (\d+\.\d) s", lines[4]))
     assert parts.keys() == {"env building", "rendering", "policy inference", "env steps"}
+
+
+def test_subgoals_counts_every_trial_once(checkpoint, tmp_path):
+    args = ["--task", "lid_open", "--policy", f"p={checkpoint}", "--trials", "3", "--batch", "2"]
+    lines = run_script("subgoals.py", *args, "--max-steps", "6", "--scale", "smoke", cwd=tmp_path)
+    successes, counts = match(r"p lid_open: (\d+) of 3 succeeded; trials by furthest sub-goal (.*)", lines[0])
+    reached = dict(part.split(": ") for part in counts.split(", "))
+    assert list(reached) == ["1", "2", "3", "4", "5"]  # Lid-Open's five sub-goals, in order
+    assert sum(map(int, reached.values())) == 3 and int(successes) == 0  # 6 steps cannot succeed
+    median, largest = map(
+        float, match(rf"p lid_open: largest lid angle per trial, median {NUMBER} rad, max {NUMBER}", lines[1])
+    )
+    assert 0 <= median <= largest
