@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.config import DEFAULT_CONFIG, load_config, scale_settings
 from pamae.eval import make_eval_envs, run_episodes
 from pamae.models.policy import load_policy
 from pamae.tasks.base import PamaeTask
@@ -34,7 +34,7 @@ def measure(
     policy_path: Path, task: str, trials: int, seed: int, batch: int, max_steps: int | None, config: dict
 ) -> tuple[int, np.ndarray, list[float]]:
     """(successes, trials per furthest sub-goal, largest lid angle per trial where the task has one)."""
-    settings = config["scales"][config["scale"]]
+    settings = scale_settings(config)
     policy = load_policy(policy_path)
     envs = make_eval_envs(task, min(batch, trials), policy, settings["data"]["randomization"])
     seeds = [config["eval_seed_start"] + seed * trials + trial for trial in range(trials)]

@@ -38,7 +38,6 @@ import pyarrow.parquet as pq
 from PIL import Image
 
 from pamae import atomic
-from pamae.atomic import atomic_file, check_replaceable, remove_stale_temporaries  # noqa: F401 - re-exported
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # lerobot's template
