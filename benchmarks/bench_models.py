@@ -21,7 +21,7 @@ import torch
 
 from pamae.config import load_config
 from pamae.features import PHI_DIM
-from pamae.models.config import ACTION_DIM, BACKBONES, NUM_PHASES, STATE_DIM, ModelConfig
+from pamae.models.config import ACTION_DIM, NUM_PHASES, REPORTED_BACKBONES, STATE_DIM, ModelConfig
 from pamae.models.methods import MethodConfig
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
@@ -96,7 +96,7 @@ def latency(config: dict, scale: str, repeats: int) -> None:
     x = inputs(cfg, config["scales"][scale]["data"]["image_size"], 1)
     noise = torch.randn(1, cfg.horizon, ACTION_DIM)
     print(f"inference latency per chunk (batch 1, {cfg.flow_steps} flow steps, H={cfg.horizon}), ms")
-    for backbone in BACKBONES:
+    for backbone in REPORTED_BACKBONES:
         torch.manual_seed(0)
         dense = VLA(MethodConfig.from_config(config, backbone), cfg, VOCAB).eval()
         pamae = VLA(MethodConfig.from_config(config, f"pamae_{backbone}"), cfg, VOCAB).eval()
@@ -200,7 +200,7 @@ def throughput(config: dict, scale: str, repeats: int) -> None:
         f"training throughput, frames/s (pretrain batch {pre} frames; "
         f"fine-tune batch {fine} pairs = {2 * fine} frames)"
     )
-    for backbone in BACKBONES:
+    for backbone in REPORTED_BACKBONES:
         print(f"  pretrain  {backbone:18s} {pretrain_rate(config, scale, backbone, repeats):8.1f}")
     for name in ("pi0", "pi0_labeled", "progressvla", "pamae_pi0", "pi05", "pamae_pi05"):
         print(f"  fine-tune {name:18s} {finetune_rate(config, scale, name, repeats):8.1f}  (cached context)")

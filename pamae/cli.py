@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("pamae.data.collect", "run a task's scripted expert and store successful demos"),
     "render": ("pamae.data.render", "render camera images for every frame of a demo store"),
     "label": ("pamae.data.labels", "rule-based phase labels for a demo store"),
+    "env-state": ("pamae.data.env_state", "privileged object state of every frame (diagnostics only)"),
     "data-summary": ("pamae.data.summary", "per-task table of demos and phase labels"),
     "contact-sheet": ("pamae.data.contact_sheet", "figure of key frames of one demo per task"),
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),

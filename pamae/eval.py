@@ -89,6 +89,8 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     if policy.needs_images:
         views = env.render_cameras()
         obs["agentview"], obs["wrist"] = views["agentview"], views["robot0_eye_in_hand"]
+    if getattr(policy, "needs_env_state", False):  # a privileged diagnostic backbone
+        obs["environment_state"] = env.environment_state()
     return obs
 
 

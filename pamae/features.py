@@ -29,6 +29,8 @@ ACTION_DIM = 7  # OSC_POSE delta: 3 position + 3 rotation, then the gripper comm
 GRIPPER_OPEN = -1.0  # the gripper command a_t[6] that opens the fingers
 GRIPPER_CLOSE = 1.0  # and that closes them
 NUM_PHASES = 3  # rule-based phase labels y in {0, 1, 2}
+# privileged object state (diagnostics only): each task's object poses and task facts, zero-padded
+ENV_STATE_DIM = 48
 PHI_DIM = 4
 ARM_DIMS = 6  # a_t[:6] arm command, a_t[6] gripper command; ||a_{t-1}|| is over the arm only
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)

@@ -65,6 +65,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--labels", type=Path, nargs="+", default=None, help="phase labels, one per store, same order"
     )
+    parser.add_argument(
+        "--env-state",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="`pamae env-state` files, one per store, same order (privileged diagnostic backbones only)",
+    )
     parser.add_argument("--init", type=Path, default=None, help="pretrained model.pt (fine-tuning)")
     parser.add_argument(
         "--holdout-episodes",

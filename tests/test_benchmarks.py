@@ -18,7 +18,7 @@ from pamae.config import load_config
 from pamae.data.collect import collect
 from pamae.data.render import render_store
 from pamae.data.store import read_store
-from pamae.models.config import BACKBONES, ModelConfig
+from pamae.models.config import REPORTED_BACKBONES, ModelConfig
 from pamae.models.methods import KINDS, MethodConfig
 
 torch.set_num_threads(1)
@@ -70,7 +70,7 @@ def test_bench_models_prints_latency_and_throughput_of_every_method_kind(tmp_pat
         lines[1] == f"inference latency per chunk (batch 1, {cfg.flow_steps} flow steps, H={cfg.horizon}), ms"
     )
     pair = rf"\s+dense\s+{NUMBER}\s+PAMAE\s+{NUMBER}\s+ratio {NUMBER}x"
-    for i, backbone in enumerate(BACKBONES):
+    for i, backbone in enumerate(REPORTED_BACKBONES):
         full, gen, sparse = lines[2 + 3 * i : 5 + 3 * i]
         pamae = MethodConfig.from_config(config, f"pamae_{backbone}")
         for line, part in ((full, "full chunk:"), (gen, "action gen:")):
@@ -82,7 +82,7 @@ def test_bench_models_prints_latency_and_throughput_of_every_method_kind(tmp_pat
         sparse_ms, all_ms, ratio = map(float, match(rf"{top_k}\s+{NUMBER}\s+ratio {NUMBER}x", sparse))
         assert sparse_ms == pamae_ms and all_ms > 0  # the same PAMAE timing as the line above
         assert ratio == pytest.approx(sparse_ms / all_ms, abs=0.01)
-    rest = lines[2 + 3 * len(BACKBONES) :]
+    rest = lines[2 + 3 * len(REPORTED_BACKBONES) :]
     train = config["scales"]["smoke"]["train"]
     pre, fine = train["pretrain"]["batch_size"], train["finetune"]["batch_size"]
     assert rest[0] == (
@@ -90,9 +90,10 @@ def test_bench_models_prints_latency_and_throughput_of_every_method_kind(tmp_pat
         f"fine-tune batch {fine} pairs = {2 * fine} frames)"
     )
     rows = [line.split() for line in rest[1:]]
-    assert [row[:2] for row in rows[: len(BACKBONES)]] == [["pretrain", b] for b in BACKBONES]
-    finetuned = [row[1] for row in rows[len(BACKBONES) :]]
-    assert all(row[0] == "fine-tune" and row[3:] == ["(cached", "context)"] for row in rows[len(BACKBONES) :])
+    pretrained, finetuned_rows = rows[: len(REPORTED_BACKBONES)], rows[len(REPORTED_BACKBONES) :]
+    assert [row[:2] for row in pretrained] == [["pretrain", b] for b in REPORTED_BACKBONES]
+    finetuned = [row[1] for row in finetuned_rows]
+    assert all(row[0] == "fine-tune" and row[3:] == ["(cached", "context)"] for row in finetuned_rows)
     assert {MethodConfig.from_config(config, name).kind for name in finetuned} == set(KINDS)
     assert all(float(row[2]) > 0 for row in rows)
 
@@ -206,3 +207,53 @@ def test_subgoals_counts_every_trial_once(checkpoint, tmp_path):
         float, match(rf"p lid_open: largest lid angle per trial, median {NUMBER} rad, max {NUMBER}", lines[1])
     )
     assert 0 <= median <= largest
+
+
+def test_diagnostics_compare_pairs_the_runs_it_finds(tmp_path):
+    """`diagnostics.py compare` on made-up evaluation tables: pi0_privileged wins 3 of 4 trials
+    that pi0 loses, on the same env seeds; validation L_fm is read from every run found."""
+    import pandas as pd
+
+    for method, wins in (("pi0", [0, 0, 0, 0, 1]), ("pi0_privileged", [1, 1, 1, 0, 1])):
+        run = tmp_path / "methods" / method / "seed0"
+        (run / "eval").mkdir(parents=True)
+        (run / "train").mkdir()
+        pd.DataFrame(
+            {
+                "method": method,
+                "task": "lid_open",
+                "seed": 0,
+                "trial": range(5),
+                "env_seed": range(1000, 1005),
+                "success": [bool(w) for w in wins],
+            }
+        ).to_parquet(run / "eval" / "lid_open.parquet")
+        pd.DataFrame({"step": [0, 10], "task": "all", "val_fm": [0.02, 0.01]}).to_csv(
+            run / "train" / "validation.csv", index=False
+        )
+    lines = run_script("diagnostics.py", "compare", "--results", tmp_path, cwd=tmp_path)
+    text = "\n".join(lines)
+    assert "pi0_privileged - pi0: +60.0 points" in text and "(5 matched episodes)" in text
+    assert re.search(r"^pi0\s+20\.0\s+20\.0\s+5$", text, re.M), text  # lid_open, average, episodes
+    assert re.search(r"^pi0_privileged\s+80\.0\s+80\.0\s+5$", text, re.M), text
+    assert re.search(r"pi0_privileged\s+seed0\s+0\.02\s+0\.01", text), text
+
+
+def test_diagnostics_normalization_measures_the_half_range_in_stds(tmp_path):
+    """A checkpoint whose dx has q01 = -1, q99 = 1 and std 0.25: quantile's half-range is 4 stds."""
+    import torch
+
+    from pamae.models.checkpoint import FORMAT
+
+    action = {
+        "mean": torch.zeros(7),
+        "std": torch.full((7,), 0.5).index_fill(0, torch.tensor([0]), 0.25),
+        "q01": -torch.ones(7),
+        "q99": torch.ones(7),
+    }
+    checkpoint = {"format": FORMAT, "normalizer": {"mode": "quantile", "stats": {"action": action}}}
+    torch.save(checkpoint, tmp_path / "model.pt")
+    lines = run_script("diagnostics.py", "normalization", "--checkpoint", tmp_path / "model.pt", cwd=tmp_path)
+    rows = {line.split()[0]: line.split() for line in lines[2:]}
+    assert set(rows) == {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}
+    assert float(rows["dx"][-1]) == 4.0 and float(rows["gripper"][-1]) == 2.0 and float(rows["dx"][-2]) == 1.0

@@ -7,9 +7,10 @@ import pytest
 
 from pamae.cli import main as pamae_main
 from pamae.data.collect import collect
+from pamae.data.env_state import read_env_state
 from pamae.data.render import decode_png, render_store, restore_episode
 from pamae.data.store import DATA_FILE, IMAGE_KEYS, read_store
-from pamae.models.config import STATE_DIM
+from pamae.models.config import ENV_STATE_DIM, STATE_DIM
 from pamae.sim import robosuite
 
 TASK = "table_cleaning"
@@ -94,6 +95,28 @@ def test_render_is_deterministic(demos, tmp_path):
     b = render_store(demos, tmp_path / "b", size=16, show_progress=False)
     for key in IMAGE_KEYS:
         assert a.frames[key].tolist() == b.frames[key].tolist()
+
+
+def test_env_state_cli_records_what_the_env_reads_at_each_frame(capsys, demos, tmp_path):
+    """`pamae env-state`: each row is `environment_state()` of the scene restored at that frame;
+    Table-Cleaning's 6 objects and bins and its 2 one-hots fill all ENV_STATE_DIM numbers."""
+    out = tmp_path / "env.parquet"
+    assert run_cli(capsys, "env-state", "--demos", str(demos), "--out", str(out))[0] == 0
+    store = read_store(demos)
+    values = read_env_state(out, store.frames, demos)
+    assert values.shape == (len(store.frames), ENV_STATE_DIM) and values.dtype == np.float32
+    env = robosuite.make(store.info["env_args"]["env_name"], **store.info["env_args"]["env_kwargs"])
+    episode = store.episodes.iloc[0]
+    restore_episode(env, episode)
+    last = int(episode["dataset_to_index"]) - 1
+    env.sim.set_state_from_flattened(np.asarray(store.frames["sim_state"].iloc[last]))
+    env.sim.forward()
+    np.testing.assert_array_equal(values[last], env.environment_state())
+    env.close()
+    heights = values[0][2 : 6 * 7 : 7]  # z of each of the 6 objects' (pos, quat)
+    assert (heights > 0.75).all()  # on the table (its top at 0.8 m)
+    assert values[0][-6:].sum() == 2  # the instruction's object and bin, one-hot
+    assert np.abs(values[last] - values[0]).max() > 0.05  # something was carried
 
 
 def run_cli(capsys, *argv):

@@ -33,6 +33,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from pamae.data.env_state import read_env_state
 from pamae.data.labels import check_labels
 from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, image_bytes, read_store
 from pamae.data.tokenizer import WordTokenizer
@@ -56,6 +57,15 @@ def store_fingerprint(root: Path) -> str:
             raise FileNotFoundError(f"store {root}: {part} is missing (not a demo store, or not there)")
         digest.update((Path(root) / part).read_bytes())
     return digest.hexdigest()[:16]
+
+
+def source_fingerprint(root: Path, env_state_file: Path | None = None) -> str:
+    """What a store's context-cache file is keyed by: the store, and the environment-state file
+    a privileged backbone also reads (its content hash)."""
+    key = store_fingerprint(root)
+    if env_state_file is None:
+        return key
+    return f"{key}-{hashlib.sha256(Path(env_state_file).read_bytes()).hexdigest()[:8]}"
 
 
 def _png(data: bytes) -> np.ndarray:
@@ -125,15 +135,20 @@ class DemoData:
     """Every frame of the given stores in one table with global indices."""
 
     def __init__(
-        self, demo_dirs: list[Path], label_files: list[Path] | None = None, load_images: bool = False
+        self,
+        demo_dirs: list[Path],
+        label_files: list[Path] | None = None,
+        load_images: bool = False,
+        env_state_files: list[Path] | None = None,
     ):
         if not demo_dirs:
             raise ValueError("no demo stores given")
-        if label_files is not None and len(label_files) != len(demo_dirs):
-            raise ValueError(
-                f"got {len(demo_dirs)} demo stores but {len(label_files)} label files; give one per store"
-            )
-        parts, episode_parts, phases, orders = [], [], [], []
+        for what, files in (("label", label_files), ("environment-state", env_state_files)):
+            if files is not None and len(files) != len(demo_dirs):
+                raise ValueError(
+                    f"got {len(demo_dirs)} demo stores but {len(files)} {what} files; give one per store"
+                )
+        parts, episode_parts, phases, orders, env_states = [], [], [], [], []
         self.sources: list[DemoSource] = []
         self.instructions: list[str] = []
         start = 0
@@ -161,10 +176,12 @@ class DemoData:
                 if label_files is not None
                 else np.full(len(frames), -1)
             )
+            if env_state_files is not None:
+                env_states.append(read_env_state(env_state_files[k], frames, Path(root)))
             self.sources.append(
                 DemoSource(
                     str(root),
-                    store_fingerprint(Path(root)),
+                    source_fingerprint(Path(root), env_state_files[k] if env_state_files else None),
                     start,
                     start + len(frames),
                     str(store.info.get("task", "")),
@@ -192,6 +209,8 @@ class DemoData:
                 f"frame_index must run 0..T-1 within every episode of {', '.join(map(str, demo_dirs))}"
             )
         self.images = self._decode(demo_dirs, orders) if load_images else None
+        # the privileged object state (diagnostic variants only), raw
+        self.env_state = torch.from_numpy(np.concatenate(env_states)) if env_states else None
 
     def _decode(self, demo_dirs: list[Path], orders: list[np.ndarray]) -> torch.Tensor:
         """All images in one preallocated tensor, in global frame order (no concatenation copy)."""
@@ -294,6 +313,7 @@ class FrameDataset(Dataset):
             "first_index": start,
             "future_index": future,
             "future_progress": (future - start).float() / (stop - start - 1).clamp_min(1).float(),
+            **({"env_state": d.env_state} if d.env_state is not None else {}),
         }
 
     def __len__(self) -> int:

@@ -4,7 +4,9 @@ Per-camera CNN -> image patch tokens, word tokens of the instruction, and (pi05 
 robot state discretized into 256 bins, one token per state dimension, all in one prefix that
 a transformer encoder mixes. Output: context tokens h_t (B, L, d) with a validity mask; the
 pooled vector h_t^pool is their masked mean. pi0 keeps the state out of the prefix: it goes
-to the action expert as a continuous token (expert.py).
+to the action expert as a continuous token (expert.py). A privileged diagnostic variant adds
+one last prefix token, a linear map of the simulator's object state (pamae.features.ENV_STATE_DIM
+numbers, `PamaeTask.environment_state`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import STATE_DIM, ModelConfig
+from pamae.models.config import ENV_STATE_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.layers import Block, RMSNorm
 from pamae.models.normalize import discretize
 
@@ -57,12 +59,17 @@ class Backbone(nn.Module):
             ImageEncoder(cfg.image_channels, cfg.image_grid, d) for _ in range(NUM_CAMERAS)
         )
         self.word_embed = nn.Embedding(vocab_size, d)
-        self.state_tokens = variant == "pi05"
+        design = variant_of(variant)
+        self.state_tokens = design.state_input == "tokens"
+        self.privileged = design.privileged
         n_tokens = NUM_CAMERAS * cfg.image_grid**2 + cfg.max_tokens
         if self.state_tokens:
             # one table for the 256 bins, shared by the state dims (the slot embedding tells them apart)
             self.bin_embed = nn.Embedding(cfg.state_bins, d)
             n_tokens += STATE_DIM
+        if self.privileged:
+            self.env_state_in = nn.Linear(ENV_STATE_DIM, d)
+            n_tokens += 1
         self.slot_embed = nn.Parameter(torch.randn(n_tokens, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.backbone_layers))
         self.norm = RMSNorm(d)
@@ -72,9 +79,14 @@ class Backbone(nn.Module):
         return self.slot_embed.shape[0]
 
     def forward(
-        self, images: torch.Tensor, tokens: torch.Tensor, state: torch.Tensor
+        self,
+        images: torch.Tensor,
+        tokens: torch.Tensor,
+        state: torch.Tensor,
+        env_state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, 2, S, S, 3) uint8, tokens (B, max_tokens) long, state (B, STATE_DIM) normalized.
+        """images (B, 2, S, S, 3) uint8, tokens (B, max_tokens) long, state (B, STATE_DIM) normalized,
+        env_state (B, ENV_STATE_DIM) raw (privileged variants only; ignored by the others).
 
         Returns h_t (B, L, d) and its mask (B, L), True where a token is real (not padding).
         """
@@ -86,6 +98,11 @@ class Backbone(nn.Module):
         if self.state_tokens:
             parts.append(self.bin_embed(discretize(state, self.cfg.state_bins)))
             masks.append(torch.ones(b, STATE_DIM, **on))
+        if self.privileged:
+            if env_state is None:
+                raise ValueError(f"backbone {self.variant!r} needs the environment state (env_state)")
+            parts.append(self.env_state_in(env_state.to(self.slot_embed.dtype))[:, None])
+            masks.append(torch.ones(b, 1, **on))
         x = torch.cat(parts, dim=1) + self.slot_embed
         mask = torch.cat(masks, dim=1)
         for block in self.blocks:

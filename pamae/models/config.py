@@ -1,16 +1,59 @@
-"""Typed view of config.yaml's model sizes (validated there by the JSON schema).
+"""Typed view of config.yaml's model sizes (validated there by the JSON schema), and what each
+backbone variant name means.
 
 `ModelConfig` = sizes (scales.<S>.model + model_common); a scale changes sizes only. A method
 (backbone, kind and that kind's hyper-parameters) is `pamae.models.methods.MethodConfig`.
+
+`VARIANTS`: pi0 and pi0.5 differ in three design choices at once (DESIGN.md §7); a `Variant`
+names each, so a diagnostic variant can change one of them (or add privileged scene state) and
+measure what it is worth. pi0 and pi05 build exactly the modules they always did.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from pamae.features import ACTION_DIM, NUM_PHASES, STATE_DIM  # noqa: F401 - re-exported for the models
+from pamae.features import ACTION_DIM, ENV_STATE_DIM, NUM_PHASES, STATE_DIM  # noqa: F401 - re-exported for the models
 
-BACKBONES = ("pi0", "pi05")
+
+@dataclass(frozen=True)
+class Variant:
+    """A backbone variant's design choices.
+
+    state_input: "expert" (a continuous state token in the action expert: pi0) or "tokens"
+        (256-bin state tokens in the backbone prefix: pi0.5);
+    time_conditioning: "fused" (an MLP fuses emb(tau) into each action token: pi0) or "adarms"
+        (emb(tau) drives adaRMSNorm in every expert block: pi0.5);
+    state_norm, action_norm: "zscore" or "quantile" (pamae.models.normalize);
+    privileged: one more prefix token from the simulator's object state (a diagnostic of how
+        perception-bound a scale is; never a reported method).
+    """
+
+    state_input: str
+    time_conditioning: str
+    state_norm: str
+    action_norm: str
+    privileged: bool = False
+
+
+VARIANTS: dict[str, Variant] = {
+    "pi0": Variant("expert", "fused", "zscore", "zscore"),
+    "pi05": Variant("tokens", "adarms", "quantile", "quantile"),
+    # diagnostics (issue 13; config.yaml `diagnostics:`): pi0.5 with one of its choices undone
+    "pi05_zscore_actions": Variant("tokens", "adarms", "quantile", "zscore"),
+    "pi05_state_expert": Variant("expert", "adarms", "quantile", "quantile"),
+    "pi05_fused_time": Variant("tokens", "fused", "quantile", "quantile"),
+    # pi0 whose context also carries the simulator's object poses
+    "pi0_privileged": Variant("expert", "fused", "zscore", "zscore", privileged=True),
+}
+BACKBONES = tuple(VARIANTS)
+REPORTED_BACKBONES = ("pi0", "pi05")  # the paper's two; the others are diagnostics
+
+
+def variant_of(backbone: str) -> Variant:
+    if backbone not in VARIANTS:
+        raise KeyError(f"unknown backbone {backbone!r}; expected one of {', '.join(VARIANTS)}")
+    return VARIANTS[backbone]
 
 
 @dataclass(frozen=True)

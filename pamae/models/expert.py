@@ -6,6 +6,9 @@ self-attention and cross-attention to the backbone context h_t (DESIGN.md §7).
     pi0:  token_h = MLP([W_a z_h, emb(tau)])            (time fused per token by an MLP)
     pi05: token_h = W_a z_h;  c = MLP(emb(tau)) drives adaRMSNorm in every block (zero-init)
 
+The variant's `Variant` (models/config.py) says which of the two time conditionings and
+whether the state token is there; a diagnostic variant may combine them differently.
+
 `ActionTrunk` is f_shared (everything but the output projection): PAMAE reuses it unchanged
 and puts its experts where `DenseExpert.out_proj` is.
 """
@@ -18,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import ACTION_DIM, STATE_DIM, ModelConfig
+from pamae.models.config import ACTION_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.flow import sincos_embedding
 from pamae.models.layers import AdaRMSNorm, Block, RMSNorm
 
@@ -29,7 +32,7 @@ class Conditioning:
 
     context: torch.Tensor  # h_t (B, L, d)
     context_mask: torch.Tensor  # (B, L) bool
-    state: torch.Tensor  # s_t normalized (B, 9)
+    state: torch.Tensor  # s_t normalized (B, STATE_DIM)
     phi: torch.Tensor  # phi_t (B, 4)
     pooled: torch.Tensor  # h_t^pool (B, d)
 
@@ -53,10 +56,14 @@ class ActionTrunk(nn.Module):
         w = cfg.expert_width
         self.variant = variant
         self.width = w
+        design = variant_of(variant)
+        self.state_token = design.state_input == "expert"
+        self.fused_time = design.time_conditioning == "fused"
         self.action_in = nn.Linear(ACTION_DIM, w)
         self.pos_embed = nn.Parameter(torch.randn(cfg.horizon, w) * 0.02)
-        if variant == "pi0":
+        if self.state_token:
             self.state_in = nn.Linear(STATE_DIM, w)
+        if self.fused_time:
             self.time_fuse = nn.Sequential(nn.Linear(2 * w, w), nn.SiLU(), nn.Linear(w, w))
             cond_dim = None
             self.norm = RMSNorm(w)
@@ -73,17 +80,17 @@ class ActionTrunk(nn.Module):
         """q^tau = f_shared(z^tau, h_t): (B, H, 7) noisy chunk -> (B, H, w) action-token features."""
         time = sincos_embedding(tau, self.width)
         x = self.action_in(z) + self.pos_embed
-        if self.variant == "pi0":
+        c = None
+        if self.fused_time:
             x = self.time_fuse(torch.cat([x, time[:, None].expand_as(x)], dim=-1))
-            x = torch.cat([self.state_in(cond.state)[:, None], x], dim=1)
-            c = None
         else:
             c = self.time_mlp(time)
+        if self.state_token:
+            x = torch.cat([self.state_in(cond.state)[:, None], x], dim=1)
         for block in self.blocks:
             x = block(x, context=cond.context, context_mask=cond.context_mask, cond=c)
-        if self.variant == "pi0":
-            return self.norm(x)[:, 1:]
-        return self.norm(x, c)[0]
+        x = self.norm(x) if c is None else self.norm(x, c)[0]
+        return x[:, 1:] if self.state_token else x
 
 
 class ActionModule(nn.Module):

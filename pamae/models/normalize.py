@@ -1,5 +1,8 @@
 """State/action normalization (pi0: z-score; pi05: quantile to [-1, 1]) and pi05's state bins.
 
+A mode may differ between state and action (`action_mode`): pi05's state bins need the
+quantile map, a diagnostic variant normalizes its actions by z-score (models/config.py).
+
 The normalizer is fitted once on the pretraining data, saved in every checkpoint and reused
 by fine-tuning and inference, so a checkpoint is self-sufficient (diffusion_policy's rule).
 """
@@ -21,17 +24,22 @@ class Normalizer:
     half_range = (q99 - q01) / 2, which maps [q01, q99] onto [-1, 1] (openpi's quantile norm).
     """
 
-    def __init__(self, mode: str, stats: dict[str, dict[str, torch.Tensor]]):
-        if mode not in MODES:
-            raise ValueError(f"normalization mode must be one of {MODES}, got {mode!r}")
+    def __init__(self, mode: str, stats: dict[str, dict[str, torch.Tensor]], action_mode: str | None = None):
+        """`mode` for the state (and the action unless `action_mode` is given)."""
+        for value in (mode, action_mode or mode):
+            if value not in MODES:
+                raise ValueError(f"normalization mode must be one of {MODES}, got {value!r}")
         self.mode = mode
+        self.modes = {"state": mode, "action": action_mode or mode}
         self.stats = {
             k: {name: torch.as_tensor(v, dtype=torch.float32) for name, v in s.items()}
             for k, s in stats.items()
         }
 
     @classmethod
-    def fit(cls, mode: str, state: np.ndarray, action: np.ndarray) -> Normalizer:
+    def fit(
+        cls, mode: str, state: np.ndarray, action: np.ndarray, action_mode: str | None = None
+    ) -> Normalizer:
         stats = {}
         for key, values in (("state", state), ("action", action)):
             values = np.asarray(values, dtype=np.float64)
@@ -41,11 +49,11 @@ class Normalizer:
                 "q01": np.quantile(values, 0.01, axis=0),
                 "q99": np.quantile(values, 0.99, axis=0),
             }
-        return cls(mode, stats)
+        return cls(mode, stats, action_mode)
 
     def _affine(self, key: str) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.stats[key]
-        if self.mode == "zscore":
+        if self.modes[key] == "zscore":
             return s["mean"], s["std"].clamp_min(EPS)
         return (s["q01"] + s["q99"]) / 2, ((s["q99"] - s["q01"]) / 2).clamp_min(EPS)
 
@@ -59,14 +67,17 @@ class Normalizer:
 
     def to_dict(self) -> dict:
         """Tensors and strings only, so torch.load(weights_only=True) reads it back."""
-        return {
+        data = {
             "mode": self.mode,
             "stats": {k: {n: v.clone() for n, v in s.items()} for k, s in self.stats.items()},
         }
+        if self.modes["action"] != self.mode:  # only then: checkpoints of pi0 / pi05 stay as they were
+            data["action_mode"] = self.modes["action"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> Normalizer:
-        return cls(data["mode"], data["stats"])
+        return cls(data["mode"], data["stats"], data.get("action_mode"))
 
 
 def discretize(x: torch.Tensor, bins: int = 256) -> torch.Tensor:

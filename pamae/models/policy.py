@@ -12,6 +12,8 @@ obs: dict with
     "agentview", "wrist": uint8 (S, S, 3) upright RGB images, S = the training image size
     "state": (11,) float, robot state s_t as stored (eef pos, eef rotation 6-D, two finger joints)
     "instruction": str
+    "environment_state": (ENV_STATE_DIM,) float, only for a privileged diagnostic backbone
+        (`policy.needs_env_state`; `PamaeTask.environment_state()`)
 history: dict describing the executed trajectory, from which phi_t is computed online:
     "t": int, the index of the current frame in the episode (0 at the first call)
     "prev_action": (7,) the action a_{t-1} executed last (ignored / may be None at t = 0)
@@ -100,6 +102,7 @@ class Policy:
         self.image_size = int(checkpoint["image_size"])
         self.horizon = self.model.cfg.horizon
         self.flow_steps = self.model.cfg.flow_steps
+        self.needs_env_state = self.model.needs_env_state  # a privileged diagnostic backbone
         self._episode = self.new_episode(0)
 
     def new_episode(self, seed: int) -> Episode:
@@ -168,7 +171,13 @@ class Policy:
         phi = torch.stack([self._phi(observations[i], histories[i]) for i in rows])
         raw_state, tokens, images, phi = to_device((raw_state.float(), tokens, images, phi), self.device)
         state = self.normalizer.normalize("state", raw_state)
-        context, mask = self.model.encode(images, tokens, state)
+        env_state = None
+        if self.needs_env_state:
+            env_state = torch.as_tensor(
+                np.stack([np.asarray(observations[i]["environment_state"]) for i in rows]),
+                dtype=torch.float32,
+            ).to(self.device)
+        context, mask = self.model.encode(images, tokens, state, env_state)
         cond = self.model.condition(context, mask, state, phi)
         pooled_first = None
         if self.method.spec.keeps_first_context:

@@ -39,10 +39,19 @@ class VLA(nn.Module):
         self.register_buffer("phi_std", torch.ones(PHI_DIM))  # and its std (floored)
 
     def encode(
-        self, images: torch.Tensor, tokens: torch.Tensor, state: torch.Tensor
+        self,
+        images: torch.Tensor,
+        tokens: torch.Tensor,
+        state: torch.Tensor,
+        env_state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """h_t = f_enc(o_t, l, s_t) with its token mask; state is normalized."""
-        return self.backbone(images, tokens, state)
+        """h_t = f_enc(o_t, l, s_t) with its token mask; state is normalized, env_state (the
+        privileged object state) is read by privileged variants only."""
+        return self.backbone(images, tokens, state, env_state)
+
+    @property
+    def needs_env_state(self) -> bool:
+        return self.backbone.privileged
 
     def condition(
         self, context: torch.Tensor, mask: torch.Tensor, state: torch.Tensor, phi: torch.Tensor

@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pamae.features import ACTION_DIM, finger_opening
+from pamae.features import ACTION_DIM, ENV_STATE_DIM, finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
 from pamae.tasks.lean_control import LeanControl
 
@@ -433,6 +433,24 @@ class PamaeTask(ManipulationEnv):
     def task_observations(self) -> dict[str, Callable[[], Any]]:
         """Task facts beyond the objects' poses for the "object" observables (name -> reader)."""
         return {}
+
+    def environment_state(self) -> np.ndarray:
+        """The privileged object state, zero-padded to ENV_STATE_DIM (float32): what the "object"
+        observables hold (each object's world position and xyzw quaternion, then the task's
+        `task_observations`), read from the sim directly. Only diagnostic variants see it."""
+        parts = []
+        for obj in self.objects:
+            parts += [self.body_pos(obj.root_body), self.body_quat(obj.root_body)[[1, 2, 3, 0]]]
+        parts += [np.atleast_1d(read()).astype(np.float64) for read in self.task_observations().values()]
+        values = np.concatenate(parts) if parts else np.zeros(0)
+        if len(values) > ENV_STATE_DIM:
+            raise ValueError(
+                f"{type(self).__name__}: {len(values)} object-state numbers exceed "
+                f"ENV_STATE_DIM = {ENV_STATE_DIM}"
+            )
+        out = np.zeros(ENV_STATE_DIM, dtype=np.float32)
+        out[: len(values)] = values
+        return out
 
 
 def reaching(distance: float) -> float:

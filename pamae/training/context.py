@@ -32,7 +32,7 @@ class LiveContext:
         device = next(self.model.parameters()).device
         frames = to_device(self.dataset.frames(index.cpu()), device)
         state = self.normalizer.normalize("state", frames["state"])
-        return self.model.encode(frames["images"], frames["tokens"], state)
+        return self.model.encode(frames["images"], frames["tokens"], state, frames.get("env_state"))
 
 
 class ContextCache:

@@ -35,7 +35,7 @@ def pretrain_loss(
     `draw_noise`."""
     state = normalizer.normalize("state", batch["state"])
     chunk = normalizer.normalize("action", batch["actions"])
-    context, mask = model.encode(batch["images"], batch["tokens"], state)
+    context, mask = model.encode(batch["images"], batch["tokens"], state, batch.get("env_state"))
     cond = model.condition(context, mask, state, batch["phi"])
     out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])

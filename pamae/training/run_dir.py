@@ -54,6 +54,12 @@ def run_settings(
         "train": {k: v for k, v in train.items() if k not in ("pretrain", "finetune")},
         "demos": [store_fingerprint(root) for root in args.demos],
         "labels": [file_digest(path) for path in args.labels or []],
+        # only when given, so the settings of every other run stay as they were
+        **(
+            {"env_state": [file_digest(p) for p in args.env_state]}
+            if getattr(args, "env_state", None)
+            else {}
+        ),
         "init": file_digest(args.init) if args.init else "",
         "live_context": bool(args.live_context),
         "code": code_digest(),

@@ -11,10 +11,10 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from pamae.data.dataset import DemoData, FrameDataset, PairDataset, store_fingerprint
+from pamae.data.dataset import DemoData, FrameDataset, PairDataset, source_fingerprint
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import CheckpointError, check_finished
-from pamae.models.config import ModelConfig
+from pamae.models.config import ModelConfig, variant_of
 from pamae.models.methods import MethodConfig
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
@@ -31,7 +31,18 @@ from pamae.training.context import (
 from pamae.training.streams import stream_seed
 from pamae.validation import ValidationSet
 
-NORMALIZATION = {"pi0": "zscore", "pi05": "quantile"}
+
+def env_state_files(args: argparse.Namespace, method: MethodConfig) -> list[Path] | None:
+    """--env-state files for a privileged backbone (one per --demos store), else None."""
+    if not variant_of(method.backbone).privileged:
+        return None
+    files = getattr(args, "env_state", None)
+    if not files or len(files) != len(args.demos):
+        raise ValueError(
+            f"backbone {method.backbone!r} reads the object state: give --env-state, one `pamae env-state` "
+            f"file per --demos store ({len(args.demos)})"
+        )
+    return list(files)
 
 
 def parameter_groups(model: VLA, lr: float, head_lr: float) -> list[dict]:
@@ -86,12 +97,16 @@ def setup_pretrain(
 ) -> Setup:
     """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on the training
     episodes of these demos."""
-    data = DemoData(args.demos, args.labels, load_images=True)
+    data = DemoData(args.demos, args.labels, load_images=True, env_state_files=env_state_files(args, method))
     held = data.holdout(holdout)
     tokenizer = WordTokenizer.build(data.instructions)
     train_frames = data.frames_of(~held)
+    design = variant_of(method.backbone)
     normalizer = Normalizer.fit(
-        NORMALIZATION[method.backbone], data.state[train_frames].numpy(), data.action[train_frames].numpy()
+        design.state_norm,
+        data.state[train_frames].numpy(),
+        data.action[train_frames].numpy(),
+        action_mode=design.action_norm,
     )
     model = VLA(method, cfg, len(tokenizer)).to(device)
     t95 = data.t95(~held)
@@ -147,8 +162,17 @@ def setup_finetune(
     if not args.live_context:
         cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
         key = backbone_digest(model, tokenizer.vocab)
-        files = [cache_file(cache_dir, key, store_fingerprint(root)) for root in args.demos]
-    data = DemoData(args.demos, args.labels, load_images=files is None or not all(f.exists() for f in files))
+        env_files = env_state_files(args, method) or [None] * len(args.demos)
+        files = [
+            cache_file(cache_dir, key, source_fingerprint(root, env))
+            for root, env in zip(args.demos, env_files, strict=True)
+        ]
+    data = DemoData(
+        args.demos,
+        args.labels,
+        load_images=files is None or not all(f.exists() for f in files),
+        env_state_files=env_state_files(args, method),
+    )
     if not data.has_labels:
         raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
     held = data.holdout(holdout)

@@ -20,6 +20,7 @@ from pamae import controls  # noqa: E402
 from pamae.cli import COMMANDS  # noqa: E402
 from pamae.code_inputs import code_inputs  # noqa: E402
 from pamae.config import ConfigError, methods_of_kind, validate_config  # noqa: E402
+from pamae.models.config import VARIANTS  # noqa: E402
 
 try:  # also fills in the schema's defaults: every default lives there
     validate_config(config, source="config (config.yaml + --config)")

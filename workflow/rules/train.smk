@@ -25,7 +25,8 @@ rule pretrain:
     output:
         directory(f"{RESULTS}/pretrain/{{backbone}}"),
     wildcard_constraints:
-        backbone="pi0|pi05",
+        # every variant but the privileged, which also reads `pamae env-state` files (docs/diagnostics.md)
+        backbone="|".join(name for name, design in VARIANTS.items() if not design.privileged),
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,

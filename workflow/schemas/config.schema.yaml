@@ -126,7 +126,8 @@ $defs:
     additionalProperties: false
     required: [kind]
     properties:
-      backbone: {enum: [pi0, pi05]}
+      # pi0 / pi05; the others are diagnostic variants (pamae.models.config.VARIANTS)
+      backbone: {enum: [pi0, pi05, pi05_zscore_actions, pi05_state_expert, pi05_fused_time, pi0_privileged]}
       kind: {enum: [dense, labeled, progress, pamae, control]}
       of: {type: string}  # control: the trained method whose checkpoint it evaluates
       action_noise: {type: number, minimum: 0}  # control: std of the executed arm-action noise
@@ -197,6 +198,16 @@ properties:
     minProperties: 1
     propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
     additionalProperties: {$ref: "#/$defs/method"}
+  # diagnostic methods (issue 13): `pamae train/eval --method NAME` finds them, the workflow's
+  # tables and `all` never include them
+  diagnostics:
+    type: object
+    additionalProperties: false
+    properties:
+      methods:
+        type: object
+        propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+        additionalProperties: {$ref: "#/$defs/method"}
   # the report's tables: which methods, in this order, under these names (method -> label);
   # every name must be a method of `methods:`
   report:

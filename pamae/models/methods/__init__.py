@@ -84,7 +84,8 @@ class MethodConfig:
 
     @classmethod
     def from_config(cls, config: dict, name: str) -> MethodConfig:
-        methods = config.get("methods", {})
+        """A method of `methods:`, or a diagnostic one of `diagnostics.methods:` (never reported)."""
+        methods = {**config.get("diagnostics", {}).get("methods", {}), **config.get("methods", {})}
         if name not in methods:
             raise KeyError(f"methods.{name}: unknown method; defined: {', '.join(methods)}")
         entry = dict(methods[name])
