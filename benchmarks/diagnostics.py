@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -68,6 +69,53 @@ def pamae(*args: str) -> list[str]:
     return [sys.executable, "-m", "pamae", *args]
 
 
+def pretrain(
+    common: list[str],
+    method: str,
+    seed: int,
+    stores: Path,
+    tasks: list[str],
+    out: Path,
+    work: Path,
+    log: Path,
+    env_state: Sequence[str] = (),
+) -> None:
+    """`pamae train --stage pretrain` on the run's pretraining split, as the workflow's rule
+    (with `env_state`: the privileged backbone's `pamae env-state` files, one per store)."""
+    demos = [str(stores / "pretrain_rendered" / t) for t in tasks]
+    command = ["--stage", "pretrain", "--method", method, "--seed", str(seed), "--demos", *demos]
+    command += ["--env-state", *env_state] if env_state else []
+    run(
+        pamae(
+            "train", *common, *command, "--holdout-episodes", "0", "--out", str(out), "--work-dir", str(work)
+        ),
+        out,
+        log,
+    )
+
+
+def finetune(
+    common: list[str],
+    method: str,
+    seed: int,
+    init: Path,
+    stores: Path,
+    tasks: list[str],
+    out: Path,
+    work: Path,
+    log: Path,
+    env_state: Sequence[str] = (),
+) -> None:
+    """`pamae train --stage finetune` on the run's fine-tuning stores and labels, as the workflow's
+    rule (`env_state` as in `pretrain`)."""
+    demos = [str(stores / "rendered" / t) for t in tasks]
+    labels = [str(stores / "labels" / f"{t}.parquet") for t in tasks]
+    command = ["--stage", "finetune", "--method", method, "--seed", str(seed), "--init", str(init)]
+    inputs = ["--demos", *demos, "--labels", *labels]
+    inputs += ["--env-state", *env_state] if env_state else []
+    run(pamae("train", *common, *command, *inputs, "--out", str(out), "--work-dir", str(work)), out, log)
+
+
 def privileged(args: argparse.Namespace) -> None:
     results, config = args.results, str(args.config)
     common = ["--config", config, "--scale", args.scale]
@@ -86,58 +134,31 @@ def privileged(args: argparse.Namespace) -> None:
         for split in ("pretrain_demos", "demos")
     }
     pre = results / "pretrain" / "pi0_privileged"
-    run(
-        pamae(
-            "train",
-            *common,
-            "--stage",
-            "pretrain",
-            "--method",
-            "pi0_privileged",
-            "--seed",
-            str(args.base_seed),
-            "--demos",
-            *[str(results / "pretrain_rendered" / t) for t in tasks],
-            "--env-state",
-            *env["pretrain_demos"],
-            "--holdout-episodes",
-            "0",
-            "--out",
-            str(pre),
-            "--work-dir",
-            str(results / "partial" / "pretrain" / "pi0_privileged"),
-        ),
+    pretrain(
+        common,
+        "pi0_privileged",
+        args.base_seed,
+        results,
+        tasks,
         pre,
+        results / "partial" / "pretrain" / "pi0_privileged",
         results / "logs" / "pretrain" / "pi0_privileged.log",
+        env["pretrain_demos"],
     )
     for seed in args.seeds:
         for method in PRIVILEGED:
             train = results / "methods" / method / f"seed{seed}" / "train"
-            run(
-                pamae(
-                    "train",
-                    *common,
-                    "--stage",
-                    "finetune",
-                    "--method",
-                    method,
-                    "--seed",
-                    str(seed),
-                    "--init",
-                    str(pre / "model.pt"),
-                    "--demos",
-                    *[str(results / "rendered" / t) for t in tasks],
-                    "--labels",
-                    *[str(results / "labels" / f"{t}.parquet") for t in tasks],
-                    "--env-state",
-                    *env["demos"],
-                    "--out",
-                    str(train),
-                    "--work-dir",
-                    str(results / "partial" / "finetune" / method / f"seed{seed}"),
-                ),
+            finetune(
+                common,
+                method,
+                seed,
+                pre / "model.pt",
+                results,
+                tasks,
                 train,
+                results / "partial" / "finetune" / method / f"seed{seed}",
                 results / "logs" / "finetune" / method / f"seed{seed}.log",
+                env["demos"],
             )
             evaluate_tasks(common, train, method, seed, tasks, results / "logs")
 
@@ -181,51 +202,26 @@ def pi05_study(args: argparse.Namespace) -> None:
     tasks = config["tasks"]
     for backbone in args.backbones:
         pre = root / "pretrain" / backbone
-        run(
-            pamae(
-                "train",
-                *common,
-                "--stage",
-                "pretrain",
-                "--method",
-                backbone,
-                "--seed",
-                str(args.base_seed),
-                "--demos",
-                *[str(args.results / "pretrain_rendered" / t) for t in tasks],
-                "--holdout-episodes",
-                "0",
-                "--out",
-                str(pre),
-                "--work-dir",
-                str(root / "partial" / "pretrain" / backbone),
-            ),
+        pretrain(
+            common,
+            backbone,
+            args.base_seed,
+            args.results,
+            tasks,
             pre,
+            root / "partial" / "pretrain" / backbone,
             root / "logs" / "pretrain" / f"{backbone}.log",
         )
         train = root / "methods" / backbone / "seed0" / "train"
-        run(
-            pamae(
-                "train",
-                *common,
-                "--stage",
-                "finetune",
-                "--method",
-                backbone,
-                "--seed",
-                str(args.base_seed),
-                "--init",
-                str(pre / "model.pt"),
-                "--demos",
-                *[str(args.results / "rendered" / t) for t in tasks],
-                "--labels",
-                *[str(args.results / "labels" / f"{t}.parquet") for t in tasks],
-                "--out",
-                str(train),
-                "--work-dir",
-                str(root / "partial" / "finetune" / backbone),
-            ),
+        finetune(
+            common,
+            backbone,
+            args.base_seed,
+            pre / "model.pt",
+            args.results,
+            tasks,
             train,
+            root / "partial" / "finetune" / backbone,
             root / "logs" / "finetune" / f"{backbone}.log",
         )
         if args.evaluate:

@@ -158,20 +158,20 @@ def setup_finetune(
         load_pretrained(model, init["model"], torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)))
     model.freeze_backbone()
     model.to(device)  # the context cache below is computed on the device
+    env_files = env_state_files(args, method)
     files = None
     if not args.live_context:
         cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
         key = backbone_digest(model, tokenizer.vocab)
-        env_files = env_state_files(args, method) or [None] * len(args.demos)
         files = [
             cache_file(cache_dir, key, source_fingerprint(root, env))
-            for root, env in zip(args.demos, env_files, strict=True)
+            for root, env in zip(args.demos, env_files or [None] * len(args.demos), strict=True)
         ]
     data = DemoData(
         args.demos,
         args.labels,
         load_images=files is None or not all(f.exists() for f in files),
-        env_state_files=env_state_files(args, method),
+        env_state_files=env_files,
     )
     if not data.has_labels:
         raise ValueError("fine-tuning needs a phase label for every frame (--labels)")
