@@ -65,6 +65,7 @@ class ChunkPolicy(Protocol):
     """What evaluation needs of a policy (pamae.models.policy.Policy satisfies it)."""
 
     needs_images: bool
+    needs_env_state: bool  # a privileged diagnostic backbone reads the simulator's object state
     image_size: int
 
     def new_episode(self, seed: int) -> Any: ...
@@ -89,7 +90,7 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     if policy.needs_images:
         views = env.render_cameras()
         obs["agentview"], obs["wrist"] = views["agentview"], views["robot0_eye_in_hand"]
-    if getattr(policy, "needs_env_state", False):  # a privileged diagnostic backbone
+    if policy.needs_env_state:
         obs["environment_state"] = env.environment_state()
     return obs
 

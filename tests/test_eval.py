@@ -28,6 +28,7 @@ class StandIn:
     it stands in for a pi0 checkpoint (`pamae eval --method pi0`)."""
 
     method = SimpleNamespace(name="pi0")
+    needs_env_state = False
 
     def new_episode(self, seed: int):
         return seed
