@@ -7,7 +7,8 @@ In one run on one machine, the same `pamae.eval.evaluate` job (same trials, same
 
 - before: trials one at a time (`batch=1`), robosuite's own per-substep control and every
   robosuite observable sampled at every substep, which is what the code before issue 14 did
-  (it also checked success twice per step, which this emulation does not: a conservative
+  (it also checked success twice per step and garbage-collected the whole heap, which this
+  emulation does not: it runs inside today's `evaluate`, frozen heap included; a conservative
   "before");
 - now: all trials in lockstep, one policy call per re-plan, the lean control path and no
   observables (the defaults of `pamae eval`);

@@ -32,10 +32,12 @@ Outputs (Parquet, written atomically):
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -299,6 +301,27 @@ def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
     return rows
 
 
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Keep the objects alive at the start (torch, robosuite, the policy) out of garbage collection
+    while the block runs (`gc.freeze`), and give them back to it afterwards.
+
+    Why: a full collection walks every tracked object, about 0.25 s with a policy loaded, and
+    robosuite's `MjSim.free` runs one per closed env on top of the automatic ones: 3 s of a
+    30 s, 20-trial job (docs/measurements.md). Objects made inside the block are collected as
+    usual; nothing the rollouts compute depends on when a collection runs. A caller that froze
+    the heap itself keeps its freeze (`gc.unfreeze` would undo it): then this does nothing.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def make_eval_envs(task_id: str, count: int, policy: ChunkPolicy, randomization: float) -> list[PamaeTask]:
     """`count` envs for lockstep trials, without robosuite observables (evaluation reads the
     state it needs from the sim). For a policy that reads images the first env owns the one
@@ -345,20 +368,21 @@ def evaluate(
     batch = trials if batch is None else batch
     if batch <= 0:
         raise ValueError(f"--batch must be positive, got {batch}")
-    envs = make_eval_envs(task_id, min(batch, trials), policy, randomization)
     max_steps = max_steps or spec.env_cls.default_horizon
     env_seeds = [eval_seed_start + seed * trials + trial for trial in range(trials)]
-    bar = tqdm(total=trials, desc=f"eval {task_id} seed {seed}", disable=not show_progress)
-    try:
-        logs = run_episodes(
-            envs, policy, env_seeds, execute, max_steps, action_noise, lambda *_: bar.update(1)
-        )
-    except PolicyError as err:
-        raise PolicyError(f"eval {task_id} seed {seed}: {err}") from err.__cause__
-    finally:
-        bar.close()
-        for env in envs:
-            env.close()
+    with frozen_heap():
+        envs = make_eval_envs(task_id, min(batch, trials), policy, randomization)
+        bar = tqdm(total=trials, desc=f"eval {task_id} seed {seed}", disable=not show_progress)
+        try:
+            logs = run_episodes(
+                envs, policy, env_seeds, execute, max_steps, action_noise, lambda *_: bar.update(1)
+            )
+        except PolicyError as err:
+            raise PolicyError(f"eval {task_id} seed {seed}: {err}") from err.__cause__
+        finally:
+            bar.close()
+            for env in envs:
+                env.close()
     episodes, chunks = [], []
     for trial, (env_seed, log) in enumerate(zip(env_seeds, logs, strict=True)):
         keys = {"task": task_id, "seed": seed, "trial": trial, "env_seed": env_seed}

@@ -1,6 +1,7 @@
 """Closed-loop evaluation with stand-in policies (no training needed)."""
 
 import argparse
+import gc
 import inspect
 from types import SimpleNamespace
 
@@ -151,6 +152,39 @@ def test_a_policy_exception_stops_the_job_naming_task_and_trials():
         "trial 1 (env seed 701, step 8): RuntimeError: simulated policy bug"
     )
     assert isinstance(raised.value.__cause__, RuntimeError)  # the policy's own traceback follows
+
+
+class FreezeWatcher(ZeroPolicy):
+    """Records how many objects are frozen out of garbage collection at each re-plan."""
+
+    def __init__(self):
+        super().__init__()
+        self.frozen = []
+
+    def chunk(self, memory, obs, history):
+        self.frozen.append(gc.get_freeze_count())
+        return super().chunk(memory, obs, history)
+
+
+def test_the_heap_is_frozen_during_the_job_and_given_back_after():
+    policy = FreezeWatcher()
+    assert gc.get_freeze_count() == 0
+    evaluate(policy, TASK, 0, 2, 700, 4, THRESHOLDS, FULL, show_progress=False, max_steps=8)
+    assert policy.frozen and min(policy.frozen) > 0  # the policy and the modules, at least
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(PolicyError):  # also when the job fails
+        evaluate(CrashingPolicy(), TASK, 0, 1, 700, 4, THRESHOLDS, FULL, show_progress=False, max_steps=12)
+    assert gc.get_freeze_count() == 0
+
+
+def test_a_callers_own_freeze_is_kept():
+    gc.freeze()
+    try:
+        frozen = gc.get_freeze_count()
+        evaluate(ZeroPolicy(), TASK, 0, 1, 700, 4, THRESHOLDS, FULL, show_progress=False, max_steps=4)
+        assert 0 < gc.get_freeze_count() <= frozen  # still frozen, nothing added (some freed)
+    finally:
+        gc.unfreeze()
 
 
 def test_bad_arguments_are_named():
