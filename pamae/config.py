@@ -11,15 +11,40 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
-import jsonschema
 import yaml
 
 from pamae.controls import is_control, trained_methods
+
+
+def _import_jsonschema() -> ModuleType:
+    """jsonschema, imported without its optional `iri` format checker.
+
+    Why: jupyter's dependencies install rfc3987-syntax, which jsonschema imports when present
+    and which builds a parser grammar as it loads: importing `pamae.eval` took 3.8 s with it and
+    1.7 s without, in every job and every test subprocess (`python -X importtime -c "import
+    pamae.eval"`). Our schema checks no format. The block lasts for this one import: importing
+    rfc3987_syntax afterwards works as usual, and an already imported jsonschema is kept.
+    """
+    blocked = "rfc3987_syntax" not in sys.modules
+    if blocked:
+        sys.modules["rfc3987_syntax"] = None  # makes `import rfc3987_syntax` raise ImportError
+    try:
+        import jsonschema
+    finally:
+        if blocked:
+            del sys.modules["rfc3987_syntax"]
+    return jsonschema
+
+
+jsonschema = _import_jsonschema()
+
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_FILE = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"

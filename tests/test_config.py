@@ -1,6 +1,8 @@
 """Config validation: unknown keys, wrong types and unknown scales stop with the key named."""
 
 import copy
+import subprocess
+import sys
 
 import pytest
 import yaml
@@ -234,3 +236,20 @@ def test_videos_must_name_methods(config):
     bad["videos"]["methods"] = ["pi0", "pi2"]
     with pytest.raises(ConfigError, match=r"videos.methods: 'pi2' is not a method of `methods:`"):
         validate_config(bad)
+
+
+def test_the_config_module_loads_jsonschema_without_the_slow_iri_checker():
+    """pamae.config keeps rfc3987_syntax (a grammar built at import: 2 s a process) out of
+    jsonschema's import, and leaves it importable afterwards."""
+    code = (
+        "import sys, pamae.config\n"
+        "assert 'rfc3987_syntax' not in sys.modules, 'rfc3987_syntax was imported'\n"
+        "pamae.config.load_config()\n"
+        "import importlib.util\n"
+        "if importlib.util.find_spec('rfc3987_syntax'):\n"
+        "    import rfc3987_syntax\n"
+        "print('ok')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "ok"
