@@ -45,7 +45,7 @@ scales:
       image_grid: 2
     train:
       pretrain: {steps: 20, batch_size: 8, lr: 1.0e-3, warmup_steps: 2}
-      finetune: {steps: 20, batch_size: 8, lr: 1.0e-3, head_lr: 1.0e-2, warmup_steps: 2}
+      finetune: {steps: 20, batch_size: 8, lr: 1.0e-3, head_lr: 1.0e-2, backbone_lr: 1.0e-3, warmup_steps: 2}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 10
@@ -86,7 +86,7 @@ scales:
       pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
       # 3000 fine-tuning steps: validation L_fm of pi0 fell 30% from the broad pretraining's and was
       # still falling (docs/protocol.md)
-      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, warmup_steps: 100}
+      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, backbone_lr: 1.0e-4, warmup_steps: 100}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 500
@@ -129,7 +129,7 @@ scales:
       image_grid: 4
     train:
       pretrain: {steps: 100000, batch_size: 64, lr: 3.0e-4, warmup_steps: 2000}
-      finetune: {steps: 30000, batch_size: 64, lr: 1.0e-4, head_lr: 1.0e-3, warmup_steps: 1000}
+      finetune: {steps: 30000, batch_size: 64, lr: 1.0e-4, head_lr: 1.0e-3, backbone_lr: 3.0e-5, warmup_steps: 1000}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 5000
@@ -159,7 +159,8 @@ model_common:
 
 # Fine-tuning methods (paper Tables I-II). Every trained method starts from the pretrained dense
 # VLA of its backbone (`pamae train --stage pretrain --method pi0|pi05`, on the pretraining split)
-# with the backbone frozen, and fine-tunes on the fine-tuning demos minus their validation episodes.
+# and fine-tunes all of it (backbone at train.finetune.backbone_lr) on the fine-tuning demos minus
+# their validation episodes.
 #   kind dense:    the raw policy (pi0 / pi05): the dense action expert keeps training on L_fm.
 #   kind labeled:  dense expert + phase head, L_fm + lambda_phase L_phase on the PAMAE schedule.
 #   kind progress: ProgressVLA-style reimplementation: progress head + latent forward model,

@@ -1,4 +1,4 @@
-"""`pamae train`: pretrain a backbone + dense expert, or fine-tune a method with it frozen.
+"""`pamae train`: pretrain a backbone + dense expert, or fine-tune a method from it (all of it).
 
     pamae train --stage pretrain --method pi0 --seed 0 --out OUT --demos D1 .. D5
     pamae train --stage finetune --method pamae_pi0 --seed 0 --out OUT --demos D1 .. D5 \
@@ -18,9 +18,11 @@ ones, so validation L_fm is clean in both.
 
 Determinism: the model init, the batch order (a seeded permutation per epoch) and the noise
 and flow times (a generator seeded per step) are all functions of --seed and the step, so a
-resumed run reaches the same weights as an uninterrupted one. Fine-tuning reads the frozen
-backbone's context from per-store cache files (default: PRETRAIN_OUT/context_cache/, written
-at the end of pretraining; a missing file is computed and written once).
+resumed run reaches the same weights as an uninterrupted one. Fine-tuning trains the backbone
+at train.finetune.backbone_lr and computes its context per batch; with `backbone: frozen` (a
+diagnostic) it reads the context from per-store cache files instead (default:
+PRETRAIN_OUT/context_cache/, written at the end of pretraining; a missing file is computed and
+written once).
 
 Devices and processes (docs/gpu.md): `--device auto|cpu|cuda` (auto = cuda when present) and
 `--precision auto|fp32|bf16` (bf16 autocast of the training forward passes; auto = bf16 on
@@ -83,7 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--context-cache", type=Path, default=None, help="cache dir (default INIT_DIR/context_cache)"
     )
     parser.add_argument(
-        "--live-context", action="store_true", help="run the frozen backbone every step, no cache"
+        "--live-context", action="store_true", help="backbone: frozen: run it every step, no cache"
     )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")

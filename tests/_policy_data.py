@@ -106,14 +106,19 @@ def make_stores(root: Path, count: int = 2, **kwargs) -> tuple[list[Path], list[
 
 
 def tiny_config(
-    path: Path, pretrain_steps: int = 6, finetune_steps: int = 6, checkpoint_every: int = 3
+    path: Path,
+    pretrain_steps: int = 6,
+    finetune_steps: int = 6,
+    checkpoint_every: int = 3,
+    **finetune: object,
 ) -> Path:
-    """config.yaml with its smoke scale shrunk further, for training tests."""
+    """config.yaml with its smoke scale shrunk further, for training tests; `finetune` sets more
+    keys of train.finetune (e.g. backbone="frozen", ema_decay=0.5)."""
     config = yaml.safe_load(Path(DEFAULT_CONFIG).read_text())
     config["scale"] = "smoke"
     train = config["scales"]["smoke"]["train"]
     train["pretrain"].update(steps=pretrain_steps, batch_size=4, warmup_steps=1)
-    train["finetune"].update(steps=finetune_steps, batch_size=4, warmup_steps=1)
+    train["finetune"].update(steps=finetune_steps, batch_size=4, warmup_steps=1, **finetune)
     train.update(checkpoint_every=checkpoint_every, log_every=1)
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path

@@ -32,13 +32,15 @@ def world(tmp_path_factory):
     config = tiny_config(root / "config.yaml")
     run(config, "pretrain", "pi0", root / "pre0", demos)
     run(config, "pretrain", "pi05", root / "pre05", demos)
-    return {"root": root, "demos": demos, "labels": labels, "config": config}
+    frozen = tiny_config(root / "frozen.yaml", backbone="frozen")  # the frozen-backbone diagnostic
+    return {"root": root, "demos": demos, "labels": labels, "config": config, "frozen": frozen}
 
 
-def finetune(world, method, out, *extra):
+def finetune(world, method, out, *extra, config=None):
     backbone = "pre05" if method.endswith("pi05") else "pre0"
     init = world["root"] / backbone / "model.pt"
-    run(world["config"], "finetune", method, out, world["demos"], world["labels"], init, *extra)
+    config = config or world["config"]
+    run(config, "finetune", method, out, world["demos"], world["labels"], init, *extra)
 
 
 def weights(path):
@@ -90,13 +92,13 @@ TERMS = {
 
 
 @pytest.mark.parametrize("method", list(TERMS))
-def test_finetune_each_method_reads_the_pretrain_cache(world, method, monkeypatch):
+def test_frozen_backbone_finetune_of_each_method_reads_the_pretrain_cache(world, method, monkeypatch):
     def no_decoding(*args, **kwargs):
         raise AssertionError("fine-tuning decoded images although the pretraining cache exists")
 
     monkeypatch.setattr(dataset_module, "decode_images", no_decoding)
     out = world["root"] / f"ft_{method}"
-    finetune(world, method, out)
+    finetune(world, method, out, config=world["frozen"])
     rows = list(csv.DictReader((out / "losses.csv").open()))
     assert len(rows) == 6
     for term in ["fm", *TERMS[method]]:
@@ -166,7 +168,7 @@ def test_cached_and_live_context_agree(world):
     index = torch.tensor([5, 0, 17, 3])
     for a, b in zip(cache(index), live(index), strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
-    finetune(world, "pamae_pi0", root / "live", "--live-context")
+    finetune(world, "pamae_pi0", root / "live", "--live-context", config=world["frozen"])
     assert_same_weights(
         weights(root / "ft_pamae_pi0" / "model.pt"), weights(root / "live" / "model.pt"), atol=1e-5
     )

@@ -36,6 +36,9 @@ def split_settings(block: str) -> dict[str, Setting]:
         "--episodes": Setting(f"{block}.demos_per_task", int, "successful episodes to keep"),
         "--seed": Setting(f"{block}.demo_seed_start", int, "seed of the first attempt"),
         "--randomization": Setting(f"{block}.randomization", float, "task randomization factor in (0, 1]"),
+        "--dart-noise": Setting(
+            f"{block}.dart_noise", float, "std of the noise on the executed arm actions (DART; 0: none)"
+        ),
     }
 
 
@@ -110,11 +113,15 @@ def collect(
     overwrite: bool = False,
     show_progress: bool = True,
     randomization: float = 1.0,
+    dart_noise: float = 0.0,
 ) -> dict:
-    """Collect `episodes` successful expert demos of `task_id` into the store at `out`."""
+    """Collect `episodes` successful expert demos of `task_id` into the store at `out`
+    (`dart_noise` > 0: executed actions perturbed, clean expert actions recorded)."""
     spec = get_task(task_id)
     if episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {episodes}")
+    if not math.isfinite(dart_noise) or dart_noise < 0:
+        raise ValueError(f"--dart-noise must be a finite number >= 0, got {dart_noise}")
     max_attempts = math.ceil(2 * episodes) if max_attempts is None else max_attempts
     if max_attempts < episodes:
         raise ValueError(f"--max-attempts ({max_attempts}) is smaller than --episodes ({episodes})")
@@ -130,7 +137,7 @@ def collect(
     attempts = 0
     with tqdm(total=episodes, desc=f"collect {task_id}", disable=not show_progress) as bar:
         while len(records) < episodes and attempts < max_attempts:
-            record = run_expert_episode(env, expert, seed + attempts)
+            record = run_expert_episode(env, expert, seed + attempts, action_noise=dart_noise)
             attempts += 1
             if record.success:
                 records.append(record)
@@ -150,6 +157,8 @@ def collect(
         "task": task_id,
         "env_args": {"env_name": spec.env_name, "env_kwargs": env_kwargs},
         "expert": {"attempts": attempts, "successes": len(records), "first_seed": seed},
+        # DART: std of the noise the executed arm actions carried (the recorded ones are clean)
+        **({"dart_noise": dart_noise} if dart_noise else {}),
         "versions": package_versions(),
     }
     write_store(out, info, episode_table, frames, overwrite=overwrite)
@@ -188,6 +197,7 @@ def run(args: argparse.Namespace) -> None:
         max_attempts,
         args.overwrite,
         randomization=split["randomization"],
+        dart_noise=split["dart_noise"],
     )
     expert = info["expert"]
     print(

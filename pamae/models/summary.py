@@ -1,6 +1,7 @@
 """`python -m pamae.models.summary --scale S`: parameter counts of every method at a scale.
 
-Columns: total parameters, parameters trained in fine-tuning (backbone frozen), the action
+Columns: total parameters, parameters trained in fine-tuning (all of them, unless the scale's
+`train.finetune.backbone` is `frozen`, a diagnostic: then the backbone's are not), the action
 module (expert + its heads/router), and that module's size relative to the dense expert of
 the same backbone: PAMAE targets ~1.5x, as the paper's 300M -> 450M. The vocabulary size
 (instruction words) is not known without the data; --vocab sets it (default 64).
@@ -31,7 +32,8 @@ def summary_rows(config: dict, scale: str, vocab: int) -> list[dict]:
     rows = []
     for method in methods:
         model = VLA(method, cfg, vocab)
-        model.freeze_backbone()
+        if config["scales"][scale]["train"]["finetune"]["backbone"] == "frozen":
+            model.freeze_backbone()
         action = count(model.action)
         rows.append(
             {

@@ -1,6 +1,6 @@
 """A flow-matching VLA = backbone f_enc + one action module (dense, labeled, progress or PAMAE).
 
-`VLA.encode` gives the context h_t (cacheable: the backbone is frozen in fine-tuning),
+`VLA.encode` gives the context h_t (cacheable only where the backbone is frozen, a diagnostic),
 `VLA.condition` packs it with state and the standardized phi, `VLA.velocity` is v_theta,
 `VLA.sample` runs the Euler integration of flow.py and returns the router output of every flow
 step.
@@ -85,7 +85,8 @@ class VLA(nn.Module):
         return sample(velocity_fn, noise, num_steps), outputs
 
     def freeze_backbone(self) -> None:
-        """Fine-tuning: the backbone is fixed (and in eval mode), only the action module trains."""
+        """A frozen-backbone diagnostic: the backbone is fixed (and in eval mode), only the action
+        module trains."""
         self.backbone.requires_grad_(False)
         self.backbone.eval()
 

@@ -54,10 +54,32 @@ def mujoco_warning_count(env: PamaeTask) -> int:
     return int(warning_counts(mj_data(env.sim)).sum())
 
 
+# the noise stream of DART collection: its own generator per episode seed
+DART_STREAM = 0xDA27
+
+
+def dart_perturbation(action: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """The executed action of DART collection: the expert's arm action (the 6 pose dims) plus
+    `noise`, clipped to the controller's [-1, 1]; the gripper command is left as it is."""
+    executed = np.array(action, dtype=np.float32)
+    executed[:6] = np.clip(executed[:6] + noise, -1.0, 1.0)
+    return executed
+
+
 def run_expert_episode(
-    env: PamaeTask, expert: ScriptedExpert, seed: int, max_steps: int | None = None
+    env: PamaeTask,
+    expert: ScriptedExpert,
+    seed: int,
+    max_steps: int | None = None,
+    action_noise: float = 0.0,
 ) -> EpisodeRecord:
-    """Reset to `seed`, let the expert act until success or `max_steps`, record every frame."""
+    """Reset to `seed`, let the expert act until success or `max_steps`, record every frame.
+
+    `action_noise` > 0 collects as DART does (Laskey et al. 2017): the env executes the expert's
+    action plus N(0, action_noise^2) on the arm dims, while the frame records the expert's own
+    action for the state it is in, so the demos show how the expert corrects drift. The noise
+    comes from a generator seeded by the episode seed; with 0 nothing is drawn."""
+    rng = np.random.default_rng((int(seed), DART_STREAM)) if action_noise > 0 else None
     env.reset_episode(seed)
     expert.reset()
     warnings_before = mujoco_warning_count(env)
@@ -77,6 +99,8 @@ def run_expert_episode(
         action = np.asarray(expert.act(), dtype=np.float32)
         record.stages.append(expert.stage)
         record.actions.append(action)
+        if rng is not None:
+            action = dart_perturbation(action, rng.normal(0.0, action_noise, size=6))
         _, _, _, info = env.step(action.astype(np.float64))
         if info["success"]:
             record.success = True

@@ -1,8 +1,10 @@
 """Backbone context h_t per frame, computed live or once and cached (DESIGN.md §7).
 
-The backbone is frozen during fine-tuning, so h_t of a frame never changes: `compute_contexts`
-runs it once over every frame of a dataset and `ContextCache` serves rows by global frame
-index. `LiveContext` runs the backbone on demand; both give the same tensors (a test checks).
+In the reported protocol the backbone trains during fine-tuning, so h_t is computed per batch
+with gradients (`LiveContext(..., grad=True)`). A frozen backbone (a diagnostic) gives every
+frame a fixed h_t: `compute_contexts` runs it once over every frame of a dataset and
+`ContextCache` serves rows by global frame index. A no-grad `LiveContext` and the cache give
+the same tensors (a test checks).
 """
 
 from __future__ import annotations
@@ -20,19 +22,21 @@ from pamae.models.vla import VLA
 
 
 class LiveContext:
-    """h_t computed by the (frozen) backbone for the requested frames, on the model's device."""
+    """h_t computed by the backbone for the requested frames, on the model's device: without
+    gradients (validation, a frozen backbone) or, with `grad=True`, as part of the training graph
+    (full fine-tuning: the backbone learns from every loss that reads h_t)."""
 
-    def __init__(self, model: VLA, dataset: FrameDataset, normalizer: Normalizer):
+    def __init__(self, model: VLA, dataset: FrameDataset, normalizer: Normalizer, grad: bool = False):
         if dataset.data.images is None:
             raise ValueError("computing the context needs the images; load the demos with load_images=True")
-        self.model, self.dataset, self.normalizer = model, dataset, normalizer
+        self.model, self.dataset, self.normalizer, self.grad = model, dataset, normalizer, grad
 
-    @torch.no_grad()
     def __call__(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         device = next(self.model.parameters()).device
         frames = to_device(self.dataset.frames(index.cpu()), device)
         state = self.normalizer.normalize("state", frames["state"])
-        return self.model.encode(frames["images"], frames["tokens"], state, frames.get("env_state"))
+        with torch.set_grad_enabled(self.grad and torch.is_grad_enabled()):
+            return self.model.encode(frames["images"], frames["tokens"], state, frames.get("env_state"))
 
 
 class ContextCache:

@@ -19,7 +19,8 @@ from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_check
 from pamae.models.config import ACTION_DIM, ModelConfig
 from pamae.models.methods import MethodConfig
 from pamae.models.vla import VLA
-from pamae.training.context import ContextCache
+from pamae.training.context import ContextCache, LiveContext
+from pamae.training.ema import WeightAverage
 from pamae.training.logs import LossLog, ValidationLog
 from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
 from pamae.training.run_dir import (
@@ -45,8 +46,9 @@ from pamae.training.streams import batch_indices, learning_rate, stream_seed
 from pamae.validation import frame_losses, frame_table
 
 
-def restore(path: Path, settings: dict, setup: Setup, optimizer) -> int:
-    """Load model, optimizer and RNG from a checkpoint of this same run; returns its step."""
+def restore(path: Path, settings: dict, setup: Setup, optimizer, average: WeightAverage) -> int:
+    """Load model, weight average, optimizer and RNG from a checkpoint of this same run; returns
+    its step."""
     state = load_checkpoint(path)
     changed = changed_settings(state.get("settings"), settings)
     if changed:
@@ -55,6 +57,7 @@ def restore(path: Path, settings: dict, setup: Setup, optimizer) -> int:
             "pass --overwrite to start over"
         )
     setup.model.load_state_dict(state["model"])
+    average.load_state_dict(state.get("ema"))
     optimizer.load_state_dict(state["optimizer"])
     torch.set_rng_state(state["rng"]["torch"])
     return int(state["step"])
@@ -149,12 +152,15 @@ def train_run(
     if isinstance(setup.val_contexts, ContextCache):
         setup.val_contexts = setup.val_contexts.on(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
-    groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]))
+    # fine-tuning trains the backbone at its own rate; pretraining trains everything at lr
+    backbone_lr = train["backbone_lr"] if init is not None else None
+    groups = parameter_groups(model, train["lr"], train.get("head_lr", train["lr"]), backbone_lr)
     optimizer = torch.optim.AdamW(groups, weight_decay=train["weight_decay"])
+    average = WeightAverage(model, float(train["ema_decay"]))
     total, batch_size = int(train["steps"]), int(train["batch_size"])
     stop = total if args.until is None else min(args.until, total)
     rows = world.rows(batch_size)
-    start = 0 if resume_from is None else restore(resume_from, settings, setup, optimizer)
+    start = 0 if resume_from is None else restore(resume_from, settings, setup, optimizer, average)
     if world.main:
         print(f"{describe(device, dtype)}, {world.size} process(es)", file=sys.stderr)
         if start:
@@ -164,9 +170,12 @@ def train_run(
             yaml.safe_dump({"args": run_args, "config": config}, sort_keys=False)
         )
 
-    def payload(step: int) -> dict:
+    def payload(step: int, final: bool = False) -> dict:
+        """last.pt: the trained weights and their average; model.pt (final): the evaluated ones."""
+        weights = average.evaluated_state() if final else {k: v.cpu() for k, v in model.state_dict().items()}
         return {
-            "model": {key: value.cpu() for key, value in model.state_dict().items()},
+            "model": weights,
+            **({} if final or average.average is None else {"ema": average.state_dict()}),
             "optimizer": optimizer.state_dict(),
             "step": step,
             "total_steps": total,
@@ -194,7 +203,11 @@ def train_run(
         """val_fm of every held-out frame, as a table (None without held-out episodes)."""
         if setup.validation is None:
             return None
-        losses = frame_losses(model, setup.dataset, setup.validation, setup.val_contexts, setup.normalizer)
+        scored = average.evaluated
+        contexts = setup.val_contexts
+        if isinstance(contexts, LiveContext) and scored is not model:  # the average's own backbone
+            contexts = LiveContext(scored, setup.dataset, setup.normalizer)
+        losses = frame_losses(scored, setup.dataset, setup.validation, contexts, setup.normalizer)
         return frame_table(setup.dataset, setup.validation, losses)
 
     def validate(step: int):
@@ -247,6 +260,7 @@ def train_run(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, train["grad_clip"])
         optimizer.step()
+        average.update()
         if step % train["log_every"] == 0 or step + 1 == total:
             logged = world.mean(torch.stack([loss.detach(), *(v.detach() for v in terms.values())]))
             if world.main:
@@ -270,7 +284,7 @@ def train_run(
     if stop < total:
         print(f"stopped at step {stop}/{total} (--until); continue with --resume", file=sys.stderr)
         return
-    final = payload(total)
+    final = payload(total, final=True)
     if setup.validation is not None:
         if start == total:  # resumed a finished run: score the final model once more
             final_table = score()

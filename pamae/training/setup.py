@@ -1,5 +1,6 @@
-"""What a training stage starts from: the model, normalizer, tokenizer, datasets and (fine-tuning)
-the frozen backbone's context cache, for pretraining and for fine-tuning."""
+"""What a training stage starts from: the model, normalizer, tokenizer, datasets and where the
+backbone context comes from (computed per batch; cached only for a frozen-backbone diagnostic),
+for pretraining and for fine-tuning."""
 
 from __future__ import annotations
 
@@ -45,17 +46,21 @@ def env_state_files(args: argparse.Namespace, method: MethodConfig) -> list[Path
     return list(files)
 
 
-def parameter_groups(model: VLA, lr: float, head_lr: float) -> list[dict]:
-    """Trainable parameters in two groups: those that start from pretrained weights (lr) and the
-    freshly initialized router and heads (head_lr), which have further to travel."""
+def parameter_groups(model: VLA, lr: float, head_lr: float, backbone_lr: float | None = None) -> list[dict]:
+    """Trainable parameters in up to three groups: the action module's pretrained weights (lr),
+    the freshly initialized router and heads (head_lr), which have further to travel, and a
+    trainable backbone (backbone_lr; None: lr, as pretraining trains everything at one rate)."""
     pretrained, heads = [], []
     new_heads = model.method.spec.new_heads
     for name, param in model.action.named_parameters():
         if param.requires_grad:
             (heads if name.startswith(new_heads) else pretrained).append(param)
-    if next(model.backbone.parameters()).requires_grad:
-        pretrained = list(model.backbone.parameters()) + pretrained
+    backbone = [p for p in model.backbone.parameters() if p.requires_grad]
+    if backbone_lr is None:
+        pretrained, backbone = backbone + pretrained, []
     groups = [{"params": pretrained, "lr": lr, "base_lr": lr}]
+    if backbone:
+        groups.append({"params": backbone, "lr": backbone_lr, "base_lr": backbone_lr})
     if heads:
         groups.append({"params": heads, "lr": head_lr, "base_lr": head_lr})
     return groups
@@ -143,9 +148,12 @@ def setup_finetune(
     holdout: int,
     device: torch.device,
 ) -> Setup:
-    """The pretrained VLA with its action module replaced by the method's, backbone frozen;
-    vocabulary and normalizer come from pretraining, T95 from these demos' training episodes.
-    `action_init: fresh` keeps only the backbone: the action module starts from its own init."""
+    """The pretrained VLA with its action module replaced by the method's; vocabulary and
+    normalizer come from pretraining, T95 from these demos' training episodes.
+    `backbone: train` (the protocol) computes h_t per batch with gradients, so the backbone
+    fine-tunes with the action module; `backbone: frozen` (a diagnostic) computes h_t once per
+    frame into a cache. `action_init: fresh` keeps only the backbone: the action module starts
+    from its own init."""
     tokenizer = WordTokenizer(init["vocab"])
     normalizer = Normalizer.from_dict(init["normalizer"])
     model = VLA(method, cfg, len(tokenizer))
@@ -156,11 +164,13 @@ def setup_finetune(
         model.backbone.load_state_dict(backbone)
     else:
         load_pretrained(model, init["model"], torch.Generator().manual_seed(stream_seed(args.seed, 3, 0)))
-    model.freeze_backbone()
+    frozen = train["backbone"] == "frozen"
+    if frozen:
+        model.freeze_backbone()
     model.to(device)  # the context cache below is computed on the device
     env_files = env_state_files(args, method)
     files = None
-    if not args.live_context:
+    if frozen and not args.live_context:
         cache_dir = args.context_cache or Path(args.init).parent / "context_cache"
         key = backbone_digest(model, tokenizer.vocab)
         files = [
@@ -180,7 +190,9 @@ def setup_finetune(
     dataset = PairDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     fit_phi_standardization(model, dataset.phi[dataset.items])  # phi mean/std of the training frames
     live = LiveContext(model, dataset, normalizer) if data.images is not None else None
-    if files is None:
+    if not frozen:
+        contexts = LiveContext(model, dataset, normalizer, grad=True)
+    elif files is None:
         contexts = live
     else:
         contexts = build_cache(live, data, files)
@@ -188,13 +200,13 @@ def setup_finetune(
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
     if held.any():
         setup.validation = ValidationSet.build(dataset, held)
-        setup.val_contexts = contexts
+        setup.val_contexts = live if not frozen else contexts
     return setup
 
 
 def write_pretrain_cache(setup: Setup, cache_dir: Path) -> None:
-    """After pretraining, write the now-frozen backbone's context for the training stores, so
-    the fine-tuning runs of this backbone read it instead of recomputing it."""
+    """After pretraining, write the backbone's context for the training stores, for the
+    frozen-backbone diagnostics that fine-tune on them (fully fine-tuned runs never read it)."""
     setup.model.freeze_backbone()
     key = backbone_digest(setup.model, setup.tokenizer.vocab)
     files = [cache_file(cache_dir, key, source.fingerprint) for source in setup.data.sources]

@@ -17,6 +17,7 @@ rule collect:
         seed=lambda w: split_settings(w)["demo_seed_start"],
         max_attempts=lambda w: int(split_settings(w)["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
         randomization=lambda w: split_settings(w)["randomization"],
+        dart_noise=lambda w: split_settings(w)["dart_noise"],
     conda:
         CONDA_ENV
     benchmark:

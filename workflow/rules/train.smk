@@ -1,5 +1,5 @@
 # Policies: pretrain each backbone once per scale (multi-task, L_fm only, so phase labels are
-# not an input), then fine-tune every method x seed from it with the backbone frozen.
+# not an input), then fine-tune every method x seed from it, backbone included.
 # Pretraining reads the broad pretraining split when scales.<S>.data.pretrain is set (it is
 # disjoint from the fine-tuning demos, so nothing is held out of it); otherwise the fine-tuning
 # demos minus their validation episodes. Fine-tuning writes validation L_fm along the run.

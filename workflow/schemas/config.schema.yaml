@@ -15,6 +15,9 @@ $defs:
       max_attempts_factor: {type: number, minimum: 1}
       image_size: {type: integer, minimum: 16, maximum: 1024}
       randomization: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      # DART collection: std of the Gaussian noise on the executed arm actions, while the stored
+      # actions are the expert's own for the states it reaches (0: plain demos)
+      dart_noise: {type: number, minimum: 0, default: 0}
       # a disjoint, broader demo split for pretraining only (absent: pretrain on the fine-tuning demos)
       pretrain:
         type: object
@@ -24,6 +27,7 @@ $defs:
           demos_per_task: {type: integer, minimum: 1}
           demo_seed_start: {type: integer, minimum: 0}
           randomization: {type: number, exclusiveMinimum: 0, maximum: 1}
+          dart_noise: {type: number, minimum: 0, default: 0}
   scale:
     type: object
     additionalProperties: false
@@ -90,16 +94,25 @@ $defs:
       batch_size: {type: integer, minimum: 1}
       lr: {type: number, exclusiveMinimum: 0}
       warmup_steps: {type: integer, minimum: 0}
+      # exponential moving average of the weights, scored by validation and saved in model.pt
+      # (0: none; pamae.training.ema)
+      ema_decay: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0}
   finetune_stage:
     type: object
     additionalProperties: false
-    required: [steps, batch_size, lr, head_lr, warmup_steps]
+    required: [steps, batch_size, lr, head_lr, backbone_lr, warmup_steps]
     properties:
       steps: {type: integer, minimum: 1}
       batch_size: {type: integer, minimum: 1}
       lr: {type: number, exclusiveMinimum: 0}
       head_lr: {type: number, exclusiveMinimum: 0}
+      # full fine-tuning: the backbone trains with the action module, at this rate
+      backbone_lr: {type: number, exclusiveMinimum: 0}
+      # train: full fine-tuning (the protocol); frozen: a diagnostic whose backbone stays the
+      # pretrained one (its context is computed once per frame and cached)
+      backbone: {enum: [train, frozen], default: train}
       warmup_steps: {type: integer, minimum: 0}
+      ema_decay: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0}
       # pretrained: the action module starts from the pretrained dense expert (PAMAE upcycles it);
       # fresh: only the backbone is loaded, every method's action module starts from its own init
       action_init: {enum: [pretrained, fresh], default: pretrained}

@@ -16,9 +16,9 @@ from pamae.models.methods.schedule import stage2_factor
 
 
 class LabeledExpert(DenseExpert):
-    """The head reads [mean_h q_h, phi, tau]. With the backbone frozen, a head on the backbone
-    context alone would train only itself; reading the trunk's features lets the phase
-    supervision reach the shared action expert, which is what this control is meant to test.
+    """The head reads [mean_h q_h, phi, tau]: the trunk's features, so the phase supervision
+    reaches the shared action expert (and, through h_t, the fine-tuned backbone), which is what
+    this control is meant to test.
     """
 
     def __init__(self, variant: str, cfg: ModelConfig):

@@ -20,9 +20,9 @@ fit worse with another phase's experts?); `expert_divergence` measures how diffe
 experts' velocities are.
 
 Choice the paper leaves open: h_t enters r through a trainable projection P of its pooled
-vector. The backbone is frozen, so without P the routing feature would have no trainable
-part and L_phase would train only its own head; with P, L_phase shapes the feature the
-router reads ("retain explicit phase information").
+vector, so L_phase shapes the feature the router reads ("retain explicit phase information")
+even where the backbone is frozen (a diagnostic); in full fine-tuning L_phase and L_route also
+reach the backbone through h_t^pool.
 """
 
 from __future__ import annotations

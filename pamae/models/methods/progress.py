@@ -105,7 +105,8 @@ class Progress(MethodKind):
         steps on; the forward model against that frame's pooled context."""
         frames = batch.frames
         pooled_first = pool_context(*batch.contexts(frames["first_index"]))
-        pooled_future = pool_context(*batch.contexts(frames["future_index"]))
+        with torch.no_grad():  # the forward model's target: a trained backbone must not chase it
+            pooled_future = pool_context(*batch.contexts(frames["future_index"]))
         predicted_next = action.predict_next(batch.cond.pooled, batch.chunk)
         progress = progress_loss(action.progress(pooled_first, batch.cond.pooled), frames["progress"])
         progress = progress + progress_loss(
