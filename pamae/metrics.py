@@ -1,25 +1,26 @@
-"""Evaluation metrics of the paper (Sec. IV-B) and their uncertainty (DESIGN.md §9).
+"""Evaluation metrics of the paper (Sec. IV-B) and their uncertainty (docs/statistics.md).
 
 - success rate with a Wilson 95% score interval per (method, task) cell;
 - the task-averaged success (tasks weigh equally, like Table I's Avg.) with a percentile
   bootstrap over episodes stratified by (task, seed): with 2 training seeds that share one
   pretraining, a bootstrap over seeds could only return {a, (a+b)/2, b}, so no interval here is
   computed from seeds;
-- paired comparisons per matched episode: the exact McNemar test on the discordant pairs and the
-  minimum detectable difference (80% power) of the budget;
+- paired comparisons per matched episode: the exact McNemar test on the discordant pairs, its
+  exact power and minimum detectable difference (80% power) by enumeration over the binomial,
+  and an exact sign-flip test for a difference of two paired differences;
 - mean dominant-expert run length, in action chunks;
 - PCP = (1/|P|) sum_p max_i P(d_t = i | y_t = p), the phase-conditioned dominance purity;
-- NMI = I(d; y) / H(y) of the dominant expert and the phase, and the ceilings of a router that
-  follows the post-hoc phase labels perfectly (the oracle);
+- NMI = I(d; y) / H(y) of the dominant expert and the phase, and two reference routers on the
+  same chunks: one that follows the post-hoc phase labels perfectly, one that never switches;
 - the expert-usage matrix (expert x phase, or expert x progress bin).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from statistics import NormalDist
 
 import numpy as np
 import pandas as pd
@@ -114,48 +115,126 @@ def mcnemar_exact(b: int, c: int) -> float:
     return min(1.0, 2 * tail / 2**n)  # exact integers, one correctly rounded division
 
 
-def connor_pairs_needed(difference: float, discordant_fraction: float, z_a: float, z_b: float) -> float:
-    """Connor (1987): pairs a McNemar test needs to detect `difference` given the discordant share
-    p_d: n = (z_a sqrt(p_d) + z_b sqrt(p_d - d^2))^2 / d^2 (decreasing in d on (0, sqrt(p_d)])."""
-    p_d, d = discordant_fraction, difference
-    return (z_a * math.sqrt(p_d) + z_b * math.sqrt(max(p_d - d * d, 0.0))) ** 2 / d**2
+@functools.cache
+def mcnemar_critical_count(discordant: int, alpha: float = 0.05) -> int | None:
+    """Smallest b with b > c = discordant - b that `mcnemar_exact(b, c)` rejects at `alpha`.
+
+    The edge of the exact test's rejection region in the first method's favour; None when even
+    b = discordant is not significant (2 / 2^m >= alpha: m <= 5 at alpha 0.05). The p-value of
+    c = j is min(1, 2 T_j / 2^m) with T_j = sum_{k <= j} C(m, k), computed as `mcnemar_exact`
+    does (exact integers, one division), for j = 0, 1, ... while it stays below alpha.
+    """
+    total, term, largest = 0, 1, None  # term = C(m, j)
+    for j in range(discordant):
+        if j >= discordant - j:
+            break  # c must stay below b
+        total += term
+        if min(1.0, 2 * total / 2**discordant) >= alpha:
+            break
+        largest = j
+        term = term * (discordant - j) // (j + 1)
+    return None if largest is None else discordant - largest
+
+
+def log_factorials(n: int) -> np.ndarray:
+    """log k! for k = 0..n."""
+    return np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, n + 1, dtype=np.float64)))])
+
+
+def binomial_log_pmf(trials: np.ndarray, k: np.ndarray, probability: float, lf: np.ndarray) -> np.ndarray:
+    """log P[Binom(trials, probability) = k] elementwise (0 < probability < 1; lf: log_factorials)."""
+    log_choose = lf[trials] - lf[k] - lf[trials - k]
+    return log_choose + k * math.log(probability) + (trials - k) * math.log1p(-probability)
+
+
+# Binom(n, p_d) masses below this share of the largest are left out of the power's sum (their
+# total is < 1e-13, far below every digit printed), so that thousands of pairs stay fast
+NEGLIGIBLE_MASS = 1e-16
+
+
+def exact_mcnemar_power(
+    pairs: int, discordant_fraction: float, difference: float, alpha: float = 0.05
+) -> float:
+    """Probability that the exact McNemar test rejects at `alpha` in favour of the first method.
+
+    The design: `pairs` matched pairs, each discordant with probability p_d and then won by the
+    first method with probability q = (p_d + d) / (2 p_d), so that the success difference is d.
+    The number of discordant pairs m ~ Binom(pairs, p_d) and b | m ~ Binom(m, q); the power is
+    sum_m P[m] P[b >= k_m | m] with k_m the test's own critical count (no normal approximation).
+    Needs 0 <= d <= p_d <= 1.
+    """
+    if not 0 <= difference <= discordant_fraction <= 1:
+        raise ValueError(
+            f"need 0 <= difference <= discordant fraction <= 1, got {difference}, {discordant_fraction}"
+        )
+    if discordant_fraction == 0:
+        return 0.0
+    lf = log_factorials(pairs)
+    counts = np.arange(pairs + 1)
+    if discordant_fraction == 1:
+        weights = (counts == pairs).astype(np.float64)
+    else:
+        weights = np.exp(binomial_log_pmf(np.full(pairs + 1, pairs), counts, discordant_fraction, lf))
+    kept = np.flatnonzero(weights > NEGLIGIBLE_MASS * weights.max()).tolist()
+    critical = {m: mcnemar_critical_count(m, alpha) for m in kept}
+    kept = [m for m in kept if critical[m] is not None]
+    if not kept:
+        return 0.0
+    q = min(1.0, (discordant_fraction + difference) / (2 * discordant_fraction))
+    m = np.array(kept)[:, None]
+    if q == 1:  # every discordant pair goes to the first method: b = m >= k_m
+        tails = np.ones(len(kept))
+    else:
+        columns = np.arange(m.max() + 1)[None, :]
+        b = np.minimum(columns, m)  # clipped so that the masked cells stay finite
+        inside = (columns <= m) & (columns >= np.array([critical[k] for k in kept])[:, None])
+        tails = np.where(inside, np.exp(binomial_log_pmf(m, b, q, lf)), 0.0).sum(axis=1)
+    return float(min((weights[kept] * tails).sum(), 1.0))
+
+
+def design_discordance(pairs: int, discordant: int, pooled_success: float) -> float:
+    """The discordant-pair share p_d that the power of a comparison is computed at.
+
+    The observed share discordant / pairs; with no discordant pair observed it gives no usable
+    value, so the share that two independent methods at the pooled success rate p would show,
+    2 p (1 - p) (at p = 0.5 when p is 0 or 1): the unpaired design's discordance.
+    """
+    if discordant > 0:
+        return discordant / pairs
+    p = pooled_success if 0 < pooled_success < 1 else 0.5
+    return 2 * p * (1 - p)
 
 
 def minimum_detectable_difference(
-    pairs: float,
-    discordant_fraction: float,
-    pooled_success: float,
-    alpha: float = 0.05,
-    power: float = 0.80,
+    pairs: int, discordant_fraction: float, alpha: float = 0.05, power: float = 0.80
 ) -> float:
-    """Smallest success difference (a fraction) that `pairs` matched pairs detect with `power`.
+    """Smallest success difference d (a fraction) that `pairs` matched pairs detect with `power`.
 
-    Paired design: Connor's (1987) McNemar sample-size formula solved for d by bisection on
-    (0, sqrt(p_d)], at the observed discordant-pair fraction p_d (a difference d needs at least
-    d^2 <= p_d discordance). It is inf when even d = sqrt(p_d) needs more pairs (fewer than
-    z_a^2 ~ 3.8). With no discordant pair observed, p_d = 0 gives no usable plug-in value, so we
-    fall back to the conservative unpaired two-proportion MDE (z_a + z_b) sqrt(2 p (1 - p) / n)
-    at the pooled success rate p (at p = 0.5 when p is 0 or 1). With equal trials per task the
-    pooled difference is the task-averaged one, so this is the MDE of the Avg. difference too.
-    `pairs` may be fractional (to invert the formula in a test).
+    By the exact McNemar power at the discordant share p_d (`exact_mcnemar_power`, increasing in
+    d), solved for d by bisection on (0, p_d]: a difference needs d <= p_d. inf when even d = p_d
+    falls short (too few pairs, e.g. fewer than 6 at alpha 0.05, or too little discordance).
     """
-    if pairs <= 0:
+    if pairs <= 0 or discordant_fraction <= 0:
         return math.inf
-    normal = NormalDist()
-    z_a, z_b = normal.inv_cdf(1 - alpha / 2), normal.inv_cdf(power)
-    if discordant_fraction <= 0:
-        p = pooled_success if 0 < pooled_success < 1 else 0.5
-        return (z_a + z_b) * math.sqrt(2 * p * (1 - p) / pairs)
-    low, high = 0.0, math.sqrt(discordant_fraction)
-    if connor_pairs_needed(high, discordant_fraction, z_a, z_b) > pairs:
+    if exact_mcnemar_power(pairs, discordant_fraction, discordant_fraction, alpha) < power:
         return math.inf
-    for _ in range(100):  # halves the bracket to float resolution
+    low, high = 0.0, discordant_fraction
+    for _ in range(32):  # a bracket of p_d / 2^32: far below the 0.01 points printed
         middle = (low + high) / 2
-        if connor_pairs_needed(middle, discordant_fraction, z_a, z_b) > pairs:
+        if exact_mcnemar_power(pairs, discordant_fraction, middle, alpha) < power:
             low = middle
         else:
             high = middle
     return high
+
+
+def connor_pairs_needed(difference: float, discordant_fraction: float, z_a: float, z_b: float) -> float:
+    """Connor's (1987) normal approximation of the pairs a McNemar test needs to detect `difference`
+    at the discordant share p_d: n = (z_a sqrt(p_d) + z_b sqrt(p_d - d^2))^2 / d^2. Kept as a
+    cross-check only: at a few dozen discordant pairs it promises more power than the exact test
+    delivers (docs/statistics.md)."""
+    p_d, d = discordant_fraction, difference
+    return (z_a * math.sqrt(p_d) + z_b * math.sqrt(max(p_d - d * d, 0.0))) ** 2 / d**2
 
 
 def run_lengths(dominant: Sequence[int]) -> list[int]:
@@ -216,23 +295,31 @@ def normalized_mutual_information(dominant: Sequence[int], phases: Sequence[int]
 
 
 def primary_expert(phase: int) -> int:
-    """The expert a phase's prior p^(y) puts its largest mass on: 2y (DESIGN.md §7)."""
+    """The expert a phase's prior p^(y) puts its largest mass on: 2y."""
     return 2 * int(phase)
 
 
-def oracle_run_length(phase_episodes: Sequence[Sequence[int]]) -> float:
+def label_router_run_length(phase_episodes: Sequence[Sequence[int]]) -> float:
     """Mean run length of a router that follows the post-hoc phase labels perfectly.
 
     Its dominant expert is the primary expert of each chunk's phase, so its runs are the phase
-    runs of the same episodes: the ceiling that a phase-following router reaches, which the
-    paper's 8 chunks should be read against (short episodes cap it).
+    runs of the same episodes. A reference, not a ceiling: a router that switches less than the
+    phases do (at the extreme, a constant one) has longer runs; a short phase (phase 1 is 5-11%
+    of the demo frames) keeps a phase-following router's runs short.
     """
     return mean_run_length([[primary_expert(y) for y in episode] for episode in phase_episodes])
 
 
-def oracle_pcp(phases: Sequence[int], phase_set: Sequence[int] = (0, 1, 2)) -> float:
+def label_router_pcp(phases: Sequence[int], phase_set: Sequence[int] = (0, 1, 2)) -> float:
     """PCP of the phase-following router on the same chunks (computed, not assumed to be 1)."""
     return phase_conditioned_dominance_purity([primary_expert(y) for y in phases], phases, phase_set)
+
+
+def constant_router_run_length(phase_episodes: Sequence[Sequence[int]]) -> float:
+    """Mean run length of a router that keeps one expert on top throughout: one run per episode,
+    so the mean episode length in chunks. It scores PCP 1 and NMI 0: the other end from the
+    label router, which is why NMI, not run length or PCP, measures phase-following."""
+    return mean_run_length([[0] * len(episode) for episode in phase_episodes])
 
 
 def usage_matrix(
@@ -243,3 +330,34 @@ def usage_matrix(
     np.add.at(counts, (np.asarray(dominant, dtype=int), np.asarray(groups, dtype=int)), 1.0)
     totals = counts.sum(axis=0, keepdims=True)
     return np.divide(counts, totals, out=np.zeros_like(counts), where=totals > 0)
+
+
+def sign_flip_p_value(differences: Sequence[int]) -> float:
+    """Two-sided exact sign-flip test of integer paired differences centred on 0.
+
+    Under H0 each matched trial's difference is as likely to have either sign, so the null
+    distribution of S = sum_i d_i is that of sum_i s_i |d_i| over independent fair signs s_i: the
+    convolution, over each magnitude a held by n_a trials, of a (2 B - n_a) with B ~ Binom(n_a, 1/2).
+    p = P[|S| >= |observed S|]. On differences in {-1, 0, 1} this is the exact McNemar test; on a
+    difference of two paired differences (values -2..2) it tests whether they differ.
+    """
+    values = np.asarray(differences)
+    if not np.array_equal(values, np.round(values)):
+        raise ValueError("the sign-flip test needs integer differences")
+    magnitudes = np.abs(values.astype(np.int64))
+    observed = abs(int(values.astype(np.int64).sum()))
+    total = int(magnitudes.sum())
+    if observed == 0:
+        return 1.0  # every sum is at least 0 away from 0 (as McNemar's b = c)
+    distribution = np.zeros(2 * total + 1)  # index s + total
+    distribution[total] = 1.0
+    for magnitude in np.unique(magnitudes[magnitudes > 0]).tolist():
+        n = int((magnitudes == magnitude).sum())
+        lf = log_factorials(n)
+        heads = np.arange(n + 1)
+        shift = np.zeros(2 * magnitude * n + 1)
+        shift[2 * magnitude * heads] = np.exp(lf[n] - lf[heads] - lf[n - heads] - n * math.log(2))
+        # shift[j] is P[S_a = j - a n]; the convolution keeps the array centred on 0
+        distribution = np.convolve(distribution, shift)[magnitude * n : magnitude * n + 2 * total + 1]
+    sums = np.arange(-total, total + 1)
+    return float(min(1.0, distribution[np.abs(sums) >= observed].sum()))

@@ -11,17 +11,18 @@ the routing analysis covers the methods of kind pamae (Layout).
     averages.csv     per-method average over tasks with an episode-level bootstrap 95% interval
                      stratified by (task, seed): it covers trial sampling, not training seeds
     claims.csv       each of the paper's claims (and a positive control) as a paired comparison
-                     per matched episode: difference, bootstrap interval, exact McNemar p, the
-                     minimum detectable difference of the budget and a verdict
+                     per matched episode (pamae.claims): difference, bootstrap interval, exact
+                     McNemar p, the exact MDE and power at the claimed gain, the verdict, and the
+                     difference on each training seed's pairs
     routing.csv      dominant-expert run length (chunks), PCP, pair PCP and NMI per PAMAE variant,
-                     beside the run length and PCP of a router that follows the phase labels
+                     beside two reference routers on the same chunks: one following the phase
+                     labels, one never switching (references, not ceilings)
     comparison.md    ours beside the paper's, and the verdicts
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,17 +30,26 @@ import numpy as np
 import pandas as pd
 
 from pamae.atomic import atomic_file
+from pamae.claims import (
+    ALPHA,
+    BOOTSTRAP_SEED,
+    CONTRADICTED,
+    CONTROL_DESIGNED_DROP,
+    EPISODE_KEYS,
+    EXCLUDED,
+    POWER,
+    SUPPORTED,
+    claims_table,
+)
 from pamae.config import add_config_arguments, methods_of_kind, step_config
 from pamae.metrics import (
-    mcnemar_exact,
+    constant_router_run_length,
+    label_router_pcp,
+    label_router_run_length,
     mean_run_length,
-    minimum_detectable_difference,
     normalized_mutual_information,
-    oracle_pcp,
-    oracle_run_length,
     phase_conditioned_dominance_purity,
     stratified_bootstrap,
-    task_average,
     wilson_interval,
 )
 
@@ -50,29 +60,6 @@ TASK_COLUMNS = {
     "shelf_insert": "S.I.",
     "cup_upright": "C.U.",
 }
-EPISODE_KEYS = ["task", "seed", "trial"]  # trial states and flow noise are shared across methods
-BOOTSTRAP_SEED = 0
-ALPHA = 0.05  # two-sided significance level of every verdict (power 0.8 for the MDE)
-# DESIGN.md §9: pi0_noisy is pi0 with noise on the executed actions, tuned to lose 10 points.
-# This is the design target the control must detect, not a result.
-CONTROL_DESIGNED_DROP = 0.10
-# success averages are sums of k/n fractions, whose float noise (~1e-17) must not decide a
-# verdict: a tie computed in one row order can come out as +3e-17 ("same direction") in another
-DIFFERENCE_DECIMALS = 12
-CLAIM_COLUMNS = [
-    "claim",
-    "difference",
-    "ci_low",
-    "ci_high",
-    "p_value",
-    "mde",
-    "verdict",
-    "better",
-    "worse",
-    "pairs",
-    "paper_difference",
-]
-NOT_MEASURED = "not measured (a method is missing)"
 
 
 @dataclass(frozen=True)
@@ -88,43 +75,6 @@ class Layout:
     def from_config(cls, config: dict) -> Layout:
         report = config["report"]
         return cls(dict(report["table1"]), dict(report["table2"]), tuple(methods_of_kind(config, "pamae")))
-
-
-@dataclass(frozen=True)
-class Claim:
-    """A statement that method `better` succeeds more often than method `worse`."""
-
-    text: str
-    better: str
-    worse: str
-    control: bool = False  # the positive control: its expected effect is designed, not claimed
-
-
-PAPER_CLAIMS = (
-    Claim("PAMAE(pi0) beats its backbone pi0", "pamae_pi0", "pi0"),
-    Claim("PAMAE(pi0.5) beats its backbone pi0.5", "pamae_pi05", "pi05"),
-    Claim("PAMAE(pi0) beats pi0 (labeled): phase labels alone are not enough", "pamae_pi0", "pi0_labeled"),
-    Claim("PAMAE(pi0) beats ProgressVLA: progress cues alone are not enough", "pamae_pi0", "progressvla"),
-    Claim("Full beats -S1 (Stage-1 warm-up matters)", "pamae_pi0", "pamae_pi0_no_s1"),
-    Claim("Full beats -R (routing alignment matters)", "pamae_pi0", "pamae_pi0_no_route"),
-    Claim("Full beats -P (phase supervision matters)", "pamae_pi0", "pamae_pi0_no_phase"),
-)
-POSITIVE_CONTROL = Claim("pi0_noisy is worse than pi0 (positive control)", "pi0", "pi0_noisy", control=True)
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """A paired comparison of two methods on matched episodes; differences are fractions."""
-
-    difference: float  # task-averaged success of `better` minus that of `worse`
-    ci_low: float
-    ci_high: float
-    se: float
-    p_value: float  # exact McNemar on the pooled discordant pairs
-    mde: float  # minimum detectable difference at 80% power
-    pairs: int
-    better_only: int  # b: `better` succeeded, `worse` failed
-    worse_only: int  # c: the reverse
 
 
 def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -145,12 +95,6 @@ def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
-
-
-def method_average(episodes: pd.DataFrame, method: str) -> float:
-    """Success of `method` averaged over tasks (tasks weigh equally, like Table I's Avg.)."""
-    chosen = episodes[episodes["method"] == method]
-    return task_average(chosen["success"].astype(np.float64), chosen["task"])
 
 
 def method_averages(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -198,180 +142,33 @@ def table2(cells: pd.DataFrame, averages: pd.DataFrame, columns: dict[str, str])
 
 
 def routing_table(chunks: pd.DataFrame, methods: tuple[str, ...]) -> pd.DataFrame:
-    """Run length, PCP, pair PCP and NMI per PAMAE variant, beside the phase-following oracle."""
+    """Run length, PCP, pair PCP and NMI per PAMAE variant, beside two reference routers on the
+    same chunks: the label router (follows the phase labels: NMI 1) and the constant router (one
+    expert throughout: PCP 100, NMI 0). Neither is a ceiling; NMI separates them."""
     rows = []
     for method in [m for m in methods if m in set(chunks["method"])]:
         chosen = chunks[chunks["method"] == method].sort_values([*EPISODE_KEYS, "chunk"], kind="stable")
         episodes = [g for _, g in chosen.groupby(EPISODE_KEYS)]
         dominant, phase = chosen["dominant_expert"], chosen["phase"]
+        phases = [g["phase"].tolist() for g in episodes]
+        constant = np.zeros(len(chosen), dtype=int)
         rows.append(
             {
                 "method": method,
                 "mean_run_length_chunks": mean_run_length([g["dominant_expert"].tolist() for g in episodes]),
                 "PCP": 100 * phase_conditioned_dominance_purity(dominant, phase),
                 "chunks": len(chosen),
-                "oracle_run_length": oracle_run_length([g["phase"].tolist() for g in episodes]),
-                "oracle_pcp": 100 * oracle_pcp(phase),
+                "label_router_run_length": label_router_run_length(phases),
+                "label_router_pcp": 100 * label_router_pcp(phase),
                 # the earlier prior design gave the pair {2y, 2y+1} of each phase equal mass
                 "pcp_pairs": 100 * phase_conditioned_dominance_purity(dominant // 2, phase),
                 "nmi": normalized_mutual_information(dominant, phase),
+                "constant_router_run_length": constant_router_run_length(phases),
+                "constant_router_pcp": 100 * phase_conditioned_dominance_purity(constant, phase),
+                "constant_router_nmi": normalized_mutual_information(constant, phase),
             }
         )
     return pd.DataFrame(rows).round(3)
-
-
-def matched_pairs(episodes: pd.DataFrame, better: str, worse: str) -> pd.DataFrame:
-    """Episodes of `better` and `worse` matched on (task, seed, trial), sorted by that key.
-
-    Columns: task, seed, trial, a (success of `better`), b (success of `worse`).
-    """
-    sides = []
-    for method, name in ((better, "a"), (worse, "b")):
-        chosen = episodes.loc[episodes["method"] == method, [*EPISODE_KEYS, "env_seed", "success"]]
-        if chosen.duplicated(EPISODE_KEYS).any():
-            raise ValueError(f"{method} has more than one episode for some (task, seed, trial)")
-        sides.append(chosen.rename(columns={"success": name, "env_seed": f"env_seed_{name}"}))
-    pairs = sides[0].merge(sides[1], on=EPISODE_KEYS, how="inner")
-    if (pairs["env_seed_a"] != pairs["env_seed_b"]).any():
-        raise ValueError(f"{better} and {worse} started matched episodes from different env seeds")
-    pairs = pairs.sort_values(EPISODE_KEYS, kind="stable").reset_index(drop=True)
-    return pairs[[*EPISODE_KEYS, "a", "b"]].astype({"a": int, "b": int})
-
-
-def paired_comparison(episodes: pd.DataFrame, better: str, worse: str) -> Comparison | None:
-    """`better` minus `worse` on matched episodes; None when they share no episode."""
-    pairs = matched_pairs(episodes, better, worse)
-    if pairs.empty:
-        return None
-    diff = (pairs["a"] - pairs["b"]).astype(np.float64)
-    boot = stratified_bootstrap(diff, pairs["task"], pairs["seed"], seed=BOOTSTRAP_SEED)
-    b = int(((pairs["a"] == 1) & (pairs["b"] == 0)).sum())
-    c = int(((pairs["a"] == 0) & (pairs["b"] == 1)).sum())
-    n = len(pairs)
-    pooled = (pairs["a"].sum() + pairs["b"].sum()) / (2 * n)
-    return Comparison(
-        difference=round(boot.estimate, DIFFERENCE_DECIMALS),
-        ci_low=round(boot.low, DIFFERENCE_DECIMALS),
-        ci_high=round(boot.high, DIFFERENCE_DECIMALS),
-        se=round(boot.se, DIFFERENCE_DECIMALS),
-        p_value=mcnemar_exact(b, c),
-        mde=round(minimum_detectable_difference(n, (b + c) / n, pooled), DIFFERENCE_DECIMALS),
-        pairs=n,
-        better_only=b,
-        worse_only=c,
-    )
-
-
-def verdict(result: Comparison | None, expected: float | None, control: bool = False) -> str:
-    """Our answer to one claim whose expected gain is `expected` (a fraction; None: unknown).
-
-    Significant means the bootstrap interval excludes 0 and McNemar's p < ALPHA. A result that is
-    not significant is only evidence against the claim if the budget could have detected the
-    claimed gain (the paper's difference, or the designed drop of the control): MDE <= expected.
-    """
-    if result is None:
-        return NOT_MEASURED
-    if result.ci_low > 0 and result.p_value < ALPHA:
-        return "supported"
-    if result.ci_high < 0 and result.p_value < ALPHA:
-        return "contradicted (significantly worse)"
-    if expected is not None and not math.isnan(expected) and result.mde > expected:
-        kind = "designed" if control else "claimed"
-        return f"untestable at this budget (MDE {100 * result.mde:.1f} pts > {kind} {100 * expected:.1f} pts)"
-    if result.difference > 0:
-        return "same direction, not significant"
-    if expected is None or math.isnan(expected):
-        return "not supported (our difference is <= 0)"
-    return "not supported (the budget detects the claimed gain)"
-
-
-# the paper's finding that -R hurts most, against the other two ablations
-NO_ROUTE, OTHER_ABLATIONS = "pamae_pi0_no_route", ("pamae_pi0_no_s1", "pamae_pi0_no_phase")
-
-
-def largest_drop_claim(episodes: pd.DataFrame, columns: dict[str, str]) -> Claim:
-    """The claim that -R hurts most, tested like the others: the paired difference between the
-    other ablation with the lowest average and -R (a 1-point gap in the averages is no finding).
-    The ablations are named by their Table II columns."""
-    averages = {
-        method: method_average(episodes, method)
-        for method in OTHER_ABLATIONS
-        if (episodes["method"] == method).any()
-    }
-    drop = columns.get(NO_ROUTE, NO_ROUTE)
-    if not averages:
-        return Claim(f"{drop} is the largest drop among the ablations", OTHER_ABLATIONS[0], NO_ROUTE)
-    runner_up = min(averages, key=averages.get)
-    return Claim(
-        f"{drop} is the largest drop among the ablations"
-        f" ({columns.get(runner_up, runner_up)}, the next lowest, minus {drop})",
-        runner_up,
-        NO_ROUTE,
-    )
-
-
-def all_claims(episodes: pd.DataFrame, columns: dict[str, str]) -> list[Claim]:
-    """The paper's claims, the largest-drop claim and the positive control, in report order."""
-    return [*PAPER_CLAIMS, largest_drop_claim(episodes, columns), POSITIVE_CONTROL]
-
-
-def paper_averages(paper_dir: Path, layout: Layout) -> dict[str, float]:
-    """The paper's Avg. success (%) per method id, from its Table I and then Table II."""
-    paper1 = pd.read_csv(paper_dir / "table1.csv").set_index("Method")["Avg."]
-    paper2 = pd.read_csv(paper_dir / "table2.csv").set_index("Task").loc["Avg."]
-    averages = {method: float(paper1[name]) for method, name in layout.table1.items() if name in paper1.index}
-    for method, name in layout.table2.items():
-        if name in paper2.index:
-            averages.setdefault(method, float(paper2[name]))
-    return averages
-
-
-def paper_difference(claim: Claim, paper: dict[str, float]) -> float:
-    """The paper's own difference (points) between the claim's two methods; nan if not reported."""
-    if claim.control or claim.better not in paper or claim.worse not in paper:
-        return float("nan")
-    return round(paper[claim.better] - paper[claim.worse], DIFFERENCE_DECIMALS)
-
-
-def in_points(fraction: float) -> float:
-    """A success fraction in points, rounded so that x100 adds no float noise of its own."""
-    return round(100 * fraction, DIFFERENCE_DECIMALS - 2)
-
-
-def claim_row(claim: Claim, result: Comparison | None, paper: dict[str, float]) -> dict:
-    """One row of claims.csv; every difference is in points of task-averaged success."""
-    paper_points = paper_difference(claim, paper)
-    expected = CONTROL_DESIGNED_DROP if claim.control else paper_points / 100
-    numbers = (
-        {name: float("nan") for name in ("difference", "ci_low", "ci_high", "p_value", "mde")}
-        if result is None
-        else {
-            "difference": in_points(result.difference),
-            "ci_low": in_points(result.ci_low),
-            "ci_high": in_points(result.ci_high),
-            "p_value": result.p_value,
-            "mde": in_points(result.mde),
-        }
-    )
-    return {
-        "claim": claim.text,
-        **numbers,
-        "verdict": verdict(result, expected, control=claim.control),
-        "better": claim.better,
-        "worse": claim.worse,
-        "pairs": None if result is None else result.pairs,
-        "paper_difference": paper_points,
-    }
-
-
-def claims_table(episodes: pd.DataFrame, paper_dir: Path, layout: Layout) -> pd.DataFrame:
-    """claims.csv: one paired comparison per claim, with the paper's difference beside it."""
-    paper = paper_averages(paper_dir, layout)
-    rows = [
-        claim_row(claim, paired_comparison(episodes, claim.better, claim.worse), paper)
-        for claim in all_claims(episodes, layout.table2)
-    ]
-    return pd.DataFrame(rows, columns=CLAIM_COLUMNS).astype({"pairs": "Int64"})
 
 
 def points(value: float, signed: bool = True) -> str:
@@ -390,35 +187,53 @@ def power_sentence(claims: pd.DataFrame) -> str:
         f"; the paper claims gains of {gains.min():.1f} to {gains.max():.1f} points" if len(gains) else ""
     )
     return (
-        f"Power of the budget: each comparison pairs {pair_text} matched episodes; at 80% power and "
-        f"two-sided alpha {ALPHA} the minimum detectable difference is {measured['mde'].min():.1f} to "
-        f"{measured['mde'].max():.1f} points (Connor's McNemar formula at the observed discordant-pair "
-        f"fraction; the unpaired bound where no pair was discordant){gain_text}, and the positive control "
-        f"is designed to lose {100 * CONTROL_DESIGNED_DROP:.0f}."
+        f"Power of the budget: each comparison pairs {pair_text} matched episodes; at {100 * POWER:.0f}% "
+        f"power and two-sided alpha {ALPHA} the minimum detectable difference is {measured['mde'].min():.1f} "
+        f"to {measured['mde'].max():.1f} points (the exact McNemar test's power, enumerated over the "
+        "binomial at the observed discordant-pair share; at the share two independent methods would show "
+        f"where no pair was discordant){gain_text}, and the positive control is designed to lose "
+        f"{100 * CONTROL_DESIGNED_DROP:.0f}. The power is a property of the design and decides no verdict."
     )
 
 
+def seed_text(row: pd.Series, seeds: list[str]) -> str:
+    values = [points(row[c]) for c in seeds if not pd.isna(row[c])]
+    return ", ".join(values) if values else "-"
+
+
 def claims_markdown(claims: pd.DataFrame) -> list[str]:
+    seeds = [c for c in claims.columns if c.startswith("difference_seed")]
     lines = [
         "## The paper's claims, tested on our numbers",
         "",
         "Difference = task-averaged success of the first method minus the second (points), paired per "
         "matched episode (same task, seed and trial: the same initial state and flow noise). 95% CI: "
         "percentile bootstrap of the matched pairs within each (task, seed) stratum; p: exact McNemar "
-        f"test on the discordant pairs; a claim is supported when the interval excludes 0 and p < {ALPHA}. "
-        "MDE: the difference the budget detects with 80% power. Paper: the paper's own difference.",
+        "test on the discordant pairs. Paper: the paper's own difference (the claimed gain; for the "
+        f"control, its designed drop of {100 * CONTROL_DESIGNED_DROP:.0f}).",
+        "",
+        f"Verdict, one rule for every row: {SUPPORTED} when the interval is above 0 and p < {ALPHA}; "
+        f"{CONTRADICTED} when it is below 0 and p < {ALPHA}; otherwise {EXCLUDED} when the interval's "
+        "upper end is below the claimed gain; otherwise inconclusive.",
+        "",
+        "What the intervals cover: the sampling of trial states given the trained policies. They do not "
+        "cover the spread between training seeds (which share one pretraining); the per-seed "
+        "differences, each on that seed's matched pairs alone, show that spread.",
         "",
         power_sentence(claims),
         "",
-        "| Claim | Difference (pts) | 95% CI | p (McNemar) | MDE (pts) | Paper (pts) | Verdict |",
-        "|---|---|---|---|---|---|---|",
+        "| Claim | Difference (pts) | 95% CI | p (McNemar) | Paper (pts) | Verdict | MDE (pts) "
+        "| Power at claim | Per seed (pts) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for _, row in claims.iterrows():
         ci = "-" if pd.isna(row["ci_low"]) else f"{row['ci_low']:+.1f} to {row['ci_high']:+.1f}"
         p = "-" if pd.isna(row["p_value"]) else f"{row['p_value']:.3g}"
+        power = "-" if pd.isna(row["power_at_claim"]) else f"{100 * row['power_at_claim']:.0f}%"
         lines.append(
             f"| {row['claim']} | {points(row['difference'])} | {ci} | {p} "
-            f"| {points(row['mde'], signed=False)} | {points(row['paper_difference'])} | {row['verdict']} |"
+            f"| {points(row['paper_difference'])} | {row['verdict']} | {points(row['mde'], signed=False)} "
+            f"| {power} | {seed_text(row, seeds)} |"
         )
     return lines
 
@@ -432,19 +247,24 @@ def routing_markdown(routing: pd.DataFrame, paper_dir: Path) -> list[str]:
     lines = [
         f"## Routing (paper: {reported})",
         "",
-        "Oracle = a router that follows the post-hoc phase labels perfectly (its dominant expert is the "
-        "primary expert 2y of each chunk's phase y) on the same episodes: the ceiling of run length and "
-        "PCP here. Pair PCP groups experts into their phase pairs {2y, 2y+1}. NMI = I(d; y) / H(y): 0 for "
-        "a constant router, 1 when the dominant expert determines the phase.",
+        "NMI = I(d; y) / H(y) of the dominant expert d and the phase y is the measure of phase-following: "
+        "0 for a constant router, 1 when the dominant expert determines the phase. Run length and PCP are "
+        "shown beside two reference routers on the same episodes, which are references, not ceilings: the "
+        "label router follows the post-hoc phase labels perfectly (its dominant expert is the primary "
+        "expert 2y of each chunk's phase y; NMI 1), the constant router keeps one expert throughout "
+        "(PCP 100%, NMI 0, and a run length of the whole episode). A phase-following router's runs are "
+        "bounded by the phases' lengths, and phase 1 is short. Pair PCP groups experts into their phase "
+        "pairs {2y, 2y+1}.",
         "",
-        "| Method | run length (chunks) | oracle run length | PCP (%) | oracle PCP (%) | pair PCP (%) "
-        "| NMI |",
-        "|---|---|---|---|---|---|---|",
+        "| Method | NMI | run length (chunks) | label router | constant router | PCP (%) | label router PCP "
+        "(%) | pair PCP (%) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for _, row in routing.iterrows():
         lines.append(
-            f"| {row['method']} | {row['mean_run_length_chunks']:.2f} | {row['oracle_run_length']:.2f} "
-            f"| {row['PCP']:.1f} | {row['oracle_pcp']:.1f} | {row['pcp_pairs']:.1f} | {row['nmi']:.3f} |"
+            f"| {row['method']} | {row['nmi']:.3f} | {row['mean_run_length_chunks']:.2f} "
+            f"| {row['label_router_run_length']:.2f} | {row['constant_router_run_length']:.2f} "
+            f"| {row['PCP']:.1f} | {row['label_router_pcp']:.1f} | {row['pcp_pairs']:.1f} |"
         )
     return lines
 

@@ -1,21 +1,28 @@
 """Metrics on cases small enough to compute by hand."""
 
+import itertools
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
 
 from pamae.metrics import (
     connor_pairs_needed,
+    constant_router_run_length,
+    design_discordance,
+    exact_mcnemar_power,
+    label_router_pcp,
+    label_router_run_length,
+    mcnemar_critical_count,
     mcnemar_exact,
     mean_run_length,
     minimum_detectable_difference,
     normalized_mutual_information,
-    oracle_pcp,
-    oracle_run_length,
     phase_conditioned_dominance_purity,
     primary_expert,
     run_lengths,
+    sign_flip_p_value,
     stratified_bootstrap,
     task_average,
     usage_matrix,
@@ -86,31 +93,100 @@ def test_mcnemar_exact_by_hand():
     assert mcnemar_exact(3, 3) == 1.0
 
 
-def test_mde_inverts_connors_formula():
-    # p_d = 0.2, d = 0.1: (1.959964 sqrt(0.2) + 0.841621 sqrt(0.19))^2 / 0.01
-    #   = (0.876522 + 0.366852)^2 / 0.01 = 1.243374^2 / 0.01 = 154.598 pairs
-    n = (Z_A * math.sqrt(0.2) + Z_B * math.sqrt(0.19)) ** 2 / 0.01
-    assert n == pytest.approx(154.598, abs=1e-3)
-    assert connor_pairs_needed(0.1, 0.2, Z_A, Z_B) == pytest.approx(n)
-    assert minimum_detectable_difference(n, 0.2, pooled_success=0.5) == pytest.approx(0.1, abs=1e-9)
+def test_the_critical_count_is_the_edge_of_the_exact_tests_rejection_region():
+    # 5 pairs all one way: p = 2/32 > 0.05, nothing rejects; 6: p = 2/64; 9: 8-1 gives
+    # 2 * 10/512 = 0.039 but 7-2 gives 2 * 46/512 = 0.18
+    assert mcnemar_critical_count(5) is None and mcnemar_critical_count(0) is None
+    assert mcnemar_critical_count(6) == 6 and mcnemar_critical_count(9) == 8
+    for m in range(1, 80):
+        rejected = [b for b in range(m + 1) if b > m - b and mcnemar_exact(b, m - b) < 0.05]
+        assert mcnemar_critical_count(m) == (min(rejected) if rejected else None)
 
 
-def test_mde_decreases_with_the_number_of_pairs():
-    mdes = [minimum_detectable_difference(n, 0.2, pooled_success=0.5) for n in (25, 50, 100, 200, 400)]
+def test_exact_power_by_hand():
+    # every pair discordant (p_d = 1), so m = n; the test rejects only at b = 6 of 6 (2/64)
+    assert exact_mcnemar_power(6, 1.0, 0.0) == pytest.approx(1 / 64)  # q = 1/2
+    assert exact_mcnemar_power(6, 1.0, 1.0) == 1.0  # q = 1
+    assert exact_mcnemar_power(5, 1.0, 1.0) == 0.0  # 5 pairs can never reject
+    # 7 pairs reject only at 7-0 (2/128; 6-1 gives 16/128): q^7 at q = (1 + 0.5) / 2
+    assert exact_mcnemar_power(7, 1.0, 0.5) == pytest.approx(0.75**7)
+    # p_d = d = 1/2: each pair is a win with probability 1/2 and never a loss, so the test
+    # rejects when all 6 are discordant: 1/64
+    assert exact_mcnemar_power(6, 0.5, 0.5) == pytest.approx(1 / 64)
+    assert exact_mcnemar_power(100, 0.0, 0.0) == 0.0
+    with pytest.raises(ValueError, match="need 0 <= difference <= discordant fraction"):
+        exact_mcnemar_power(100, 0.1, 0.2)
+
+
+def brute_force_power(outcome_counts: Counter, pairs: int, discordance: float, difference: float) -> float:
+    """Sum over every sequence of pair outcomes (win, loss, concordant) of its probability where the
+    exact test rejects in favour of the first method."""
+    win, loss = (discordance + difference) / 2, (discordance - difference) / 2
+    return sum(
+        count * win**b * loss**c * (1 - discordance) ** (pairs - b - c)
+        for (b, c), count in outcome_counts.items()
+        if b > c and mcnemar_exact(b, c) < 0.05
+    )
+
+
+def test_exact_power_matches_a_brute_force_enumeration_of_10_pairs():
+    counts = Counter((seq.count(0), seq.count(1)) for seq in itertools.product(range(3), repeat=10))
+    assert sum(counts.values()) == 3**10
+    for discordance, difference in [(0.6, 0.3), (1.0, 0.5), (0.9, 0.9), (0.3, 0.1), (0.8, 0.0)]:
+        expected = brute_force_power(counts, 10, discordance, difference)
+        assert exact_mcnemar_power(10, discordance, difference) == pytest.approx(expected, abs=1e-14)
+
+
+def test_exact_mde_by_hand():
+    # p_d = 1 and 6 pairs: power q^6 with q = (1 + d) / 2, so 80% at d = 2 * 0.8^(1/6) - 1
+    assert minimum_detectable_difference(6, 1.0) == pytest.approx(2 * 0.8 ** (1 / 6) - 1, abs=1e-8)
+    assert 2 * 0.8 ** (1 / 6) - 1 == pytest.approx(0.926984, abs=1e-6)
+    # fewer than 6 pairs, or no discordance, detect nothing
+    assert minimum_detectable_difference(5, 1.0) == math.inf
+    assert minimum_detectable_difference(100, 0.0) == math.inf
+
+
+def test_exact_mde_is_where_the_exact_power_reaches_80_percent():
+    for pairs, discordance in [(500, 0.076), (100, 0.3), (1000, 0.02)]:
+        mde = minimum_detectable_difference(pairs, discordance)
+        assert exact_mcnemar_power(pairs, discordance, mde) >= 0.8
+        assert exact_mcnemar_power(pairs, discordance, mde - 1e-6) < 0.8
+    mdes = [minimum_detectable_difference(n, 0.2) for n in (25, 50, 100, 200, 400)]
     assert all(a > b for a, b in zip(mdes[:-1], mdes[1:], strict=True))
-    assert all(0 < m <= math.sqrt(0.2) for m in mdes)
-    # fewer pairs than z_a^2 ~ 3.84 cannot detect even d = sqrt(p_d)
-    assert minimum_detectable_difference(3, 0.2, pooled_success=0.5) == math.inf
 
 
-def test_mde_without_discordant_pairs_is_the_unpaired_bound():
-    # (1.959964 + 0.841621) sqrt(2 * 0.5 * 0.5 / 100) = 2.801585 * 0.0707107 = 0.198101
-    assert minimum_detectable_difference(100, 0.0, pooled_success=0.5) == pytest.approx(0.198101, abs=1e-6)
-    # (z_a + z_b) sqrt(2 * 0.2 * 0.8 / 100) = 2.801585 * 0.0565685 = 0.158481
-    assert minimum_detectable_difference(100, 0.0, pooled_success=0.2) == pytest.approx(0.158481, abs=1e-6)
-    # a pooled rate of 0 or 1 has no variance to plug in: p = 0.5 instead
-    for p in (0.0, 1.0):
-        assert minimum_detectable_difference(100, 0.0, p) == minimum_detectable_difference(100, 0.0, 0.5)
+def test_connors_approximation_promises_more_than_the_exact_test_delivers():
+    # the committed PAMAE(pi0) - pi0 design: 500 pairs, 38 discordant. Connor's formula says 3.45
+    # points need 500 pairs; the exact test has only ~77% power there, and 80% at ~3.57 points
+    assert connor_pairs_needed(0.03446, 0.076, Z_A, Z_B) == pytest.approx(500, abs=0.5)
+    assert exact_mcnemar_power(500, 0.076, 0.03446) == pytest.approx(0.769, abs=1e-3)
+    assert minimum_detectable_difference(500, 0.076) == pytest.approx(0.03566, abs=1e-5)
+
+
+def test_design_discordance_falls_back_to_independent_methods():
+    assert design_discordance(500, 38, 0.2) == 0.076
+    assert design_discordance(100, 0, 0.2) == pytest.approx(2 * 0.2 * 0.8)
+    assert design_discordance(100, 0, 0.0) == 0.5 == design_discordance(100, 0, 1.0)
+
+
+def test_sign_flip_test_by_hand():
+    # [2, 1]: sums +-2 +-1 = 3, 1, -1, -3 equally likely; |S| >= 3 in 2 of 4
+    assert sign_flip_p_value([2, 1, 0]) == pytest.approx(0.5)
+    # [2, 2, 2]: |S| = 6 in 2 of 8 sign patterns
+    assert sign_flip_p_value([2, 2, 2]) == pytest.approx(0.25)
+    assert sign_flip_p_value([0, 0]) == 1.0 and sign_flip_p_value([2, -2, 1, -1]) == 1.0
+    values = [2, -1, 1, 2, 1, -2, 2]
+    flips = itertools.product([1, -1], repeat=len(values))
+    extreme = sum(abs(sum(s * v for s, v in zip(signs, values, strict=True))) >= 5 for signs in flips)
+    assert sign_flip_p_value(values) == pytest.approx(extreme / 2 ** len(values))
+    with pytest.raises(ValueError, match="integer differences"):
+        sign_flip_p_value([0.5, 1])
+
+
+def test_sign_flip_on_minus_one_zero_one_is_mcnemar():
+    for b in range(12):
+        for c in range(12):
+            assert sign_flip_p_value([1] * b + [-1] * c + [0] * 4) == pytest.approx(mcnemar_exact(b, c))
 
 
 def test_run_lengths_by_hand():
@@ -155,9 +231,11 @@ def test_nmi_by_hand():
     assert normalized_mutual_information([0, 0, 0, 1], [0, 0, 1, 1]) == pytest.approx(h_d_bits - 0.5)
 
 
-def test_oracle_follows_the_phase_labels():
+def test_reference_routers_follow_the_labels_or_never_switch():
     assert [primary_expert(y) for y in (0, 1, 2)] == [0, 2, 4]
     # phase runs: [0 0 | 1 1 1 | 2] and [0 | 2 2] -> lengths 2, 3, 1, 1, 2 -> mean 9/5
-    assert oracle_run_length([[0, 0, 1, 1, 1, 2], [0, 2, 2]]) == pytest.approx(1.8)
-    assert oracle_pcp([0, 0, 1, 2, 2]) == 1.0
-    assert math.isnan(oracle_pcp([]))
+    assert label_router_run_length([[0, 0, 1, 1, 1, 2], [0, 2, 2]]) == pytest.approx(1.8)
+    assert label_router_pcp([0, 0, 1, 2, 2]) == 1.0
+    assert math.isnan(label_router_pcp([]))
+    # one run per episode: (6 + 3) / 2 chunks, longer than the label router's
+    assert constant_router_run_length([[0, 0, 1, 1, 1, 2], [0, 2, 2]]) == 4.5
