@@ -20,7 +20,9 @@ makes them) and write beside it, never into the workflow's own outputs:
                 pretraining at --pretrain-steps, fine-tuning as the scale says): validation
                 L_fm, and with --evaluate success on seed 0's trial states.
 A step whose output exists is skipped, so a killed study resumes. `compare` prints success per
-task with the paired difference (`pamae.report.paired_comparison`) and validation L_fm.
+task with the paired difference (`pamae.claims.paired_comparison`), the difference of the
+privileged and the reported backbone's PAMAE gains on the trials they share
+(`pamae.claims.paired_interaction`), and validation L_fm.
 """
 
 from __future__ import annotations
@@ -34,9 +36,9 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
+from pamae.claims import Comparison, Interaction, paired_comparison, paired_interaction
 from pamae.config import DEFAULT_CONFIG, load_config
 from pamae.models.checkpoint import load_checkpoint
-from pamae.report import Comparison, paired_comparison
 
 PRIVILEGED = ("pi0_privileged", "pamae_pi0_privileged")
 PI05_STUDY = ("pi0", "pi05", "pi05_zscore_actions", "pi05_state_expert", "pi05_fused_time")
@@ -50,6 +52,8 @@ PAIRS = (
     ("pi05_fused_time", "pi05"),
     ("pi0", "pi05"),
 )
+# (first, second): does the first comparison's gain differ from the second's (same trial states)?
+INTERACTIONS = ((("pamae_pi0_privileged", "pi0_privileged"), ("pamae_pi0", "pi0")),)
 
 
 def run(command: list[str], out: Path, log: Path) -> None:
@@ -284,12 +288,24 @@ def print_success(episodes: pd.DataFrame) -> None:
             per_task = paired_comparison(rows, better, worse)
             if per_task is not None:
                 print(f"    {task}: {describe(per_task)}")
+    for first, second in INTERACTIONS:
+        result = paired_interaction(episodes, first, second)
+        if result is not None:
+            print(f"({' - '.join(first)}) - ({' - '.join(second)}): {describe_interaction(result)}")
 
 
 def describe(result: Comparison) -> str:
     return (
         f"{100 * result.difference:+.1f} points [{100 * result.ci_low:+.1f}, {100 * result.ci_high:+.1f}], "
         f"McNemar p = {result.p_value:.2g}, MDE {100 * result.mde:.1f} ({result.pairs} matched episodes)"
+    )
+
+
+def describe_interaction(result: Interaction) -> str:
+    return (
+        f"{100 * result.difference:+.1f} points [{100 * result.ci_low:+.1f}, {100 * result.ci_high:+.1f}] "
+        f"({100 * result.first:+.1f} against {100 * result.second:+.1f}), sign-flip p = {result.p_value:.2g} "
+        f"({result.trials} trials shared by the four)"
     )
 
 
