@@ -151,7 +151,9 @@ def paired_comparison(episodes: pd.DataFrame, better: str, worse: str) -> Compar
         ci_high=round(boot.high, DIFFERENCE_DECIMALS),
         se=round(boot.se, DIFFERENCE_DECIMALS),
         p_value=mcnemar_exact(b, c),
-        mde=round(minimum_detectable_difference(n, discordance, ALPHA, POWER), DIFFERENCE_DECIMALS),
+        mde=round(
+            minimum_detectable_difference(n, discordance, alpha=ALPHA, power=POWER), DIFFERENCE_DECIMALS
+        ),
         pairs=n,
         better_only=b,
         worse_only=c,

@@ -206,7 +206,7 @@ def design_discordance(pairs: int, discordant: int, pooled_success: float) -> fl
 
 
 def minimum_detectable_difference(
-    pairs: int, discordant_fraction: float, alpha: float = 0.05, power: float = 0.80
+    pairs: int, discordant_fraction: float, *, alpha: float = 0.05, power: float = 0.80
 ) -> float:
     """Smallest success difference d (a fraction) that `pairs` matched pairs detect with `power`.
 
