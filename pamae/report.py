@@ -201,6 +201,11 @@ def seed_text(row: pd.Series, seeds: list[str]) -> str:
     return ", ".join(values) if values else "-"
 
 
+def seed_heading(seeds: list[str]) -> str:
+    names = ", ".join(c.removeprefix("difference_seed") for c in seeds)
+    return f"Seed {names} (pts)" if len(seeds) == 1 else f"Seeds {names} (pts)"
+
+
 def claims_markdown(claims: pd.DataFrame) -> list[str]:
     seeds = [c for c in claims.columns if c.startswith("difference_seed")]
     lines = [
@@ -223,7 +228,7 @@ def claims_markdown(claims: pd.DataFrame) -> list[str]:
         power_sentence(claims),
         "",
         "| Claim | Difference (pts) | 95% CI | p (McNemar) | Paper (pts) | Verdict | MDE (pts) "
-        "| Power at claim | Per seed (pts) |",
+        f"| Power at claim | {seed_heading(seeds)} |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for _, row in claims.iterrows():
@@ -253,8 +258,8 @@ def routing_markdown(routing: pd.DataFrame, paper_dir: Path) -> list[str]:
         "label router follows the post-hoc phase labels perfectly (its dominant expert is the primary "
         "expert 2y of each chunk's phase y; NMI 1), the constant router keeps one expert throughout "
         "(PCP 100%, NMI 0, and a run length of the whole episode). A phase-following router's runs are "
-        "bounded by the phases' lengths, and phase 1 is short. Pair PCP groups experts into their phase "
-        "pairs {2y, 2y+1}.",
+        "bounded by the phases' lengths, and phase 1 is short (docs/statistics.md). Pair PCP groups "
+        "experts into their phase pairs {2y, 2y+1}.",
         "",
         "| Method | NMI | run length (chunks) | label router | constant router | PCP (%) | label router PCP "
         "(%) | pair PCP (%) |",
