@@ -45,6 +45,7 @@ FLOORS: list[tuple[str, ...]] = [
         "pamae.eval",
         "pamae.video",
         "pamae.metrics",
+        "pamae.claims",
         "pamae.report",
         "pamae.summarize",
         "pamae.figures",
