@@ -147,8 +147,9 @@ def binomial_log_pmf(trials: np.ndarray, k: np.ndarray, probability: float, lf: 
     return log_choose + k * math.log(probability) + (trials - k) * math.log1p(-probability)
 
 
-# Binom(n, p_d) masses below this share of the largest are left out of the power's sum (their
-# total is < 1e-13, far below every digit printed), so that thousands of pairs stay fast
+# Binom(n, p_d) masses below this share of the largest are left out of the power's sum (at most
+# n + 1 of them: < 1e-13 in all up to 1000 pairs, far below every digit printed), so that
+# thousands of pairs stay fast
 NEGLIGIBLE_MASS = 1e-16
 
 
