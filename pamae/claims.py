@@ -194,7 +194,8 @@ def power_at(result: Comparison | None, gain: float) -> float:
     if result is None or math.isnan(gain) or gain <= 0:
         return math.nan
     gain = min(gain, 1.0)
-    return exact_mcnemar_power(result.pairs, max(result.discordance, gain), gain, ALPHA)
+    discordance = gain if math.isnan(result.discordance) else max(result.discordance, gain)
+    return exact_mcnemar_power(result.pairs, discordance, gain, ALPHA)
 
 
 def method_average(episodes: pd.DataFrame, method: str) -> float:
