@@ -156,9 +156,13 @@ def collect(
         "robot_type": "panda",
         "task": task_id,
         "env_args": {"env_name": spec.env_name, "env_kwargs": env_kwargs},
-        "expert": {"attempts": attempts, "successes": len(records), "first_seed": seed},
-        # DART: std of the noise the executed arm actions carried (the recorded ones are clean)
-        **({"dart_noise": dart_noise} if dart_noise else {}),
+        "expert": {
+            "attempts": attempts,
+            "successes": len(records),
+            "first_seed": seed,
+            # DART: std of the noise the executed arm actions carried (the recorded ones are clean)
+            **({"dart_noise": dart_noise} if dart_noise else {}),
+        },
         "versions": package_versions(),
     }
     write_store(out, info, episode_table, frames, overwrite=overwrite)
