@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
@@ -30,6 +31,7 @@ from pamae.training.run_dir import (
     prepare_out,
     prepare_work_dir,
     resume_point,
+    run_locks,
     run_settings,
     work_dir_of,
 )
@@ -110,6 +112,22 @@ def train_run(
     dtype: torch.dtype | None,
     world: World,
 ) -> None:
+    """Train, the main process holding the locks of OUT (and --work-dir) throughout, so a
+    second writer of OUT is refused before it removes or stages anything."""
+    with run_locks(args) if world.main else nullcontext():
+        locked_train_run(args, config, scale, method, train, device, dtype, world)
+
+
+def locked_train_run(
+    args: argparse.Namespace,
+    config: dict,
+    scale: str,
+    method: MethodConfig,
+    train: dict,
+    device: torch.device,
+    dtype: torch.dtype | None,
+    world: World,
+) -> None:
     cfg = ModelConfig.from_config(config, scale)
     init = load_checkpoint(args.init) if args.stage == "finetune" else None
     if init is not None:
@@ -123,9 +141,9 @@ def train_run(
             raise ValueError(
                 f"--overwrite refuses to replace {args.out}: it holds {inside[0]}, an input of this run"
             )
-    work_dir = work_dir_of(args)
-    work = work_dir or args.out  # where this run writes; moved to OUT at the end
     with world.main_first():  # rank 0 prepares OUT (and writes context caches) before the others read
+        work_dir = work_dir_of(args, world.main)
+        work = work_dir or args.out  # where this run writes; moved to OUT at the end
         if world.main:
             resume_from = prepare_out(args) if work_dir is None else prepare_work_dir(args, work, settings)
         else:

@@ -1,18 +1,30 @@
 """The run directory of `pamae train`: what makes two invocations the same run (settings recorded
 in every checkpoint), where a run writes (OUT, or a work dir moved to OUT when complete), and
-what --resume / --overwrite may do with an existing one."""
+what --resume / --overwrite may do with an existing one.
+
+A run holds OUT's lock (and its --work-dir's) from start to end (pamae.atomic.output_lock): a
+second `pamae train` of the same OUT is refused, naming the holder's pid, before it removes or
+stages anything. An --overwrite of an existing OUT without --work-dir stages the new run in
+`.OUT.partial-<pid>-<random>` beside OUT, its own; the staging directory a killed writer left
+is adopted (renamed to the new writer's name), so the rerun still resumes its last.pt.
+"""
 
 from __future__ import annotations
 
 import argparse
 import functools
+import glob
 import hashlib
 import json
 import os
+import secrets
 import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
+from pamae.atomic import output_lock
 from pamae.code_inputs import code_inputs
 from pamae.data.dataset import store_fingerprint
 from pamae.models.checkpoint import load_checkpoint
@@ -98,15 +110,52 @@ def is_training_run(path: Path) -> bool:
     return any((Path(path) / name).exists() for name in ("last.pt", "model.pt", "losses.csv"))
 
 
-def work_dir_of(args: argparse.Namespace) -> Path | None:
+@contextmanager
+def run_locks(args: argparse.Namespace) -> Iterator[None]:
+    """Hold the locks of OUT and of --work-dir for the whole run (the main process only)."""
+    with ExitStack() as stack:
+        for path in (args.out, args.work_dir):
+            if path is not None:
+                stack.enter_context(output_lock(path))
+        yield
+
+
+def staging_dirs(out: Path) -> list[Path]:
+    """The staging directories of --overwrite runs of OUT beside it, oldest first (also the
+    `.OUT.partial` of an older pamae)."""
+    found = [p for p in out.parent.glob(f".{glob.escape(out.name)}.partial*") if p.is_dir()]
+    return sorted(found, key=lambda p: (p.stat().st_mtime_ns, p.name))
+
+
+def claim_staging_dir(out: Path) -> Path:
+    """This writer's own staging directory for an --overwrite of OUT (it holds OUT's lock, so
+    any staging directory already there was left by a killed writer): the newest one is adopted
+    under this writer's name (resumed by prepare_work_dir if its settings match), the others go."""
+    mine = out.parent / f".{out.name}.partial-{os.getpid()}-{secrets.token_hex(4)}"
+    *older, newest = staging_dirs(out) or [None]
+    for stale in older:
+        shutil.rmtree(stale)
+    if newest is not None:
+        os.replace(newest, mine)
+    return mine
+
+
+def work_dir_of(args: argparse.Namespace, main: bool = True) -> Path | None:
     """Where the run is written before it is moved to OUT: --work-dir, or for an --overwrite of
-    an existing OUT a sibling, so OUT stays as it is until the new run is complete."""
+    an existing OUT a staging directory beside it, so OUT stays as it is until the new run is
+    complete. The main process claims the staging directory (holding OUT's lock); the others
+    (torchrun) find it once the main process has prepared it."""
     if args.work_dir is not None:
         if args.work_dir.resolve() == args.out.resolve():
             raise ValueError(f"--work-dir {args.work_dir} is --out itself; give a separate directory")
         return args.work_dir
     if args.overwrite and not args.resume and args.out.exists():
-        return args.out.parent / f".{args.out.name}.partial"
+        if main:
+            return claim_staging_dir(args.out)
+        found = staging_dirs(args.out)
+        if len(found) != 1:
+            raise RuntimeError(f"expected one staging directory of {args.out}, found {found}")
+        return found[0]
     return None
 
 
