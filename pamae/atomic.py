@@ -217,7 +217,7 @@ def atomic_directory(
 
 def _check_file_target(path: Path, overwrite: bool, looks_ours, what: str) -> None:
     if path.is_dir():
-        raise IsADirectoryError(f"{path} is a directory; give the path of a file to write")
+        raise ValueError(f"{path} is a directory; give the path of a file to write")
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} already exists; pass --overwrite to replace it")
     if overwrite and looks_ours is not None:

@@ -3,15 +3,37 @@ artifacts pamae writes and reads, --overwrite of pamae's own outputs only."""
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import struct
 import threading
+import zipfile
 
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.training.loop as loop
 from pamae.atomic import OutputBusyError, atomic_file, lock_path, output_lock
+from pamae.data.dataset import DemoData, source_fingerprint
+from pamae.data.labels import demos_fingerprint
+from pamae.data.render import render_store
+from pamae.data.store import (
+    DATA_FILE,
+    EPISODES_FILE,
+    INFO_FILE,
+    STATS_FILE,
+    TASKS_FILE,
+    StoreError,
+    file_record,
+    read_store,
+)
+from pamae.models.checkpoint import CheckpointError, load_checkpoint
+from pamae.models.policy import load_policy
 
 torch.set_num_threads(1)
 
@@ -127,3 +149,122 @@ def test_a_killed_overwrite_is_resumed_from_its_staging_directory(tiny, monkeypa
     assert "resuming" in capsys.readouterr().err
     assert (out / "model.pt").exists() and not left.exists()
     assert [p for p in out.parent.iterdir() if p.name.startswith(".resumed")] == []
+
+
+# --- checksums: checkpoints ------------------------------------------------------------------
+
+
+def flip_inside_largest_tensor(checkpoint, count: int = 64) -> None:
+    """XOR `count` bytes in the middle of the largest tensor's storage in a torch zip file
+    (stored uncompressed, and torch.load checks no CRC)."""
+    with zipfile.ZipFile(checkpoint) as archive:
+        entry = max((i for i in archive.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    raw = bytearray(checkpoint.read_bytes())
+    name_length, extra_length = struct.unpack("<HH", raw[entry.header_offset + 26 : entry.header_offset + 30])
+    start = entry.header_offset + 30 + name_length + extra_length + entry.file_size // 2
+    for i in range(start, start + min(count, entry.file_size // 4)):
+        raw[i] ^= 0x5A
+    checkpoint.write_bytes(bytes(raw))
+
+
+def test_a_flipped_tensor_in_a_checkpoint_is_refused_naming_the_file(tiny, tmp_path):
+    out = tiny["root"] / "pre_ckpt"
+    if not out.exists():
+        pretrain(tiny, out)
+    damaged = tmp_path / "model.pt"
+    shutil.copy(out / "model.pt", damaged)
+    flip_inside_largest_tensor(damaged)
+    assert torch.load(damaged, weights_only=True)["step"] == 2  # torch itself loads it silently
+    with pytest.raises(
+        CheckpointError, match=rf"checkpoint {damaged} is corrupt: the content of '(model|optimizer)'"
+    ):
+        load_checkpoint(damaged)
+    with pytest.raises(CheckpointError, match="is corrupt"):
+        load_policy(damaged)
+    data = load_checkpoint(out / "model.pt")  # the intact one loads, and its digests are recorded
+    assert set(data["digests"]) == set(data) - {"digests"}
+
+
+# --- checksums: stores, labels, the context cache's key --------------------------------------
+
+
+def overwrite_middle(path, count: int = 1000) -> None:
+    """Overwrite `count` bytes in the middle of a file, its size unchanged (the probe's damage)."""
+    raw = bytearray(path.read_bytes())
+    middle = len(raw) // 2
+    raw[middle : middle + count] = bytes(b ^ 0xFF for b in raw[middle : middle + count])
+    path.write_bytes(bytes(raw))
+
+
+def copy_store(tiny, tmp_path):
+    store = tmp_path / "demos"
+    shutil.copytree(tiny["demos"][0], store)
+    return store
+
+
+def test_a_damaged_store_data_file_is_refused_by_every_reader(tiny, tmp_path):
+    store = copy_store(tiny, tmp_path)
+    info = json.loads((store / INFO_FILE).read_text())
+    record = info["pamae_files"][str(DATA_FILE)]
+    assert record["bytes"] == (store / DATA_FILE).stat().st_size and len(record["sha256"]) == 64
+    assert set(info["pamae_files"]) == {str(DATA_FILE), str(EPISODES_FILE), str(TASKS_FILE), str(STATS_FILE)}
+    read_store(store)  # intact: read (and verified once)
+    overwrite_middle(store / DATA_FILE)
+    damaged = rf"{store / DATA_FILE} is damaged: its sha256 is \w+\.\.\., .*info.json recorded \w+\.\.\."
+    with pytest.raises(StoreError, match=damaged):
+        read_store(store)
+    with pytest.raises(StoreError, match=damaged):
+        DemoData([store], load_images=True)
+    with pytest.raises(StoreError, match=damaged):
+        demos_fingerprint(store)  # what label and render read
+    with pytest.raises(StoreError, match=damaged):
+        render_store(store, tmp_path / "rendered", 32)
+    (store / DATA_FILE).write_bytes((store / DATA_FILE).read_bytes()[:-10])
+    with pytest.raises(StoreError, match=rf"{store / DATA_FILE} is damaged: it holds \d+ bytes, .* recorded"):
+        read_store(store)
+
+
+def test_a_pyarrow_read_error_names_the_file(tiny, tmp_path):
+    """A store without recorded checksums (an older pamae's) is read unverified; pyarrow's own
+    error about the damaged page then names the file."""
+    store = copy_store(tiny, tmp_path)
+    info = json.loads((store / INFO_FILE).read_text())
+    del info["pamae_files"]
+    (store / INFO_FILE).write_text(json.dumps(info))
+    overwrite_middle(store / DATA_FILE, count=20000)
+    with pytest.raises(StoreError, match=rf"{store / DATA_FILE}"):
+        DemoData([store], load_images=True)
+
+
+def test_the_context_cache_key_changes_with_the_image_data(tiny, tmp_path):
+    """The key of a store's context-cache file covers its images: a store whose images differ
+    (and nothing else) gets another key, so fine-tuning never reads the contexts of other images."""
+    store = copy_store(tiny, tmp_path)
+    before = source_fingerprint(store)
+    assert before == source_fingerprint(tiny["demos"][0])
+    table = pq.read_table(store / DATA_FILE)
+    key = "observation.images.wrist"
+    column = table.column(key).combine_chunks()
+    images = column.field("bytes").to_pylist()
+    images[0] = images[1]  # one image of one frame changed, nothing else
+    changed = pa.StructArray.from_arrays(
+        [pa.array(images, pa.binary()), column.field("path")], fields=list(column.type)
+    )
+    pq.write_table(table.set_column(table.column_names.index(key), key, changed), store / DATA_FILE)
+    info = json.loads((store / INFO_FILE).read_text())
+    if "pamae_files" in info:  # as `pamae render` would have recorded it
+        info["pamae_files"][str(DATA_FILE)] = file_record(store / DATA_FILE)
+        (store / INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
+    assert read_store(store).frames[key][0] == images[1]
+    assert source_fingerprint(store) != before
+
+
+def test_a_damaged_label_file_is_refused(tiny, tmp_path):
+    labels = tmp_path / "labels.parquet"
+    frames = pd.read_parquet(tiny["labels"][0])
+    frames.loc[3, "phase"] = 2 - frames.loc[3, "phase"]  # another value, the store's fingerprint kept
+    table = pa.Table.from_pandas(frames, preserve_index=False)
+    table = table.replace_schema_metadata(pq.read_schema(tiny["labels"][0]).metadata)
+    pq.write_table(table, labels)
+    with pytest.raises(StoreError, match=rf"{labels} is damaged: the sha256 of its values"):
+        DemoData(tiny["demos"], [labels])

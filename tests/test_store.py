@@ -108,6 +108,11 @@ def test_corrupt_parquet_is_reported(tmp_path):
     frames, episodes = synthetic_tables()
     write_store(tmp_path / "s", {"fps": 20}, episodes, frames)
     (tmp_path / "s" / DATA_FILE).write_bytes(b"not parquet")
+    with pytest.raises(StoreError, match=r"s/data/chunk-000/file-000.parquet is damaged: it holds 11 bytes"):
+        read_store(tmp_path / "s")
+    info = json.loads((tmp_path / "s" / INFO_FILE).read_text())
+    del info["pamae_files"]  # a store of an older pamae: read unverified, pyarrow's error named
+    (tmp_path / "s" / INFO_FILE).write_text(json.dumps(info))
     with pytest.raises(StoreError, match=r"s/data/chunk-000/file-000.parquet is not a readable Parquet file"):
         read_store(tmp_path / "s")
 

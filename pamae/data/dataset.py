@@ -23,19 +23,33 @@ from __future__ import annotations
 
 import hashlib
 import io
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
 from pamae.data.env_state import read_env_state
-from pamae.data.labels import check_labels
-from pamae.data.store import DATA_FILE, EPISODES_FILE, IMAGE_KEYS, INFO_FILE, image_bytes, read_store
+from pamae.data.labels import check_labels, read_label_table
+from pamae.data.store import (
+    DATA_FILE,
+    EPISODES_FILE,
+    FILES_KEY,
+    IMAGE_KEYS,
+    INFO_FILE,
+    StoreError,
+    image_bytes,
+    part_digest,
+    read_info,
+    read_store,
+    verify_part,
+)
 from pamae.data.tokenizer import WordTokenizer
 from pamae.features import episode_phi, length_t95
 
@@ -50,12 +64,19 @@ FRAME_COLUMNS = [
 
 
 def store_fingerprint(root: Path) -> str:
-    """Content hash of a store's metadata (info + episodes), for context-cache keys."""
+    """Content hash of a store (info.json, the episodes, and through info.json's recorded
+    checksums the data file, images included), for context-cache keys and run settings; a
+    store of an older pamae, without recorded checksums, gets its data file's own hash added."""
     digest = hashlib.sha256()
-    for part in (INFO_FILE, EPISODES_FILE):
+    for part in (INFO_FILE, EPISODES_FILE, DATA_FILE):
         if not (Path(root) / part).is_file():
             raise FileNotFoundError(f"store {root}: {part} is missing (not a demo store, or not there)")
+    info = read_info(Path(root))
+    verify_part(Path(root), EPISODES_FILE, info)
+    for part in (INFO_FILE, EPISODES_FILE):
         digest.update((Path(root) / part).read_bytes())
+    if FILES_KEY not in info:
+        digest.update(part_digest(Path(root), DATA_FILE, info).encode())
     return digest.hexdigest()[:16]
 
 
@@ -76,9 +97,7 @@ def decode_images(root: Path, out: np.ndarray, positions: np.ndarray, batch_rows
     """Decode both cameras of every frame once, writing file row r to out[positions[r]]
     (out: uint8 (N, 2, S, S, 3)); batch by batch, so the PNG bytes never all sit in memory."""
     row = 0
-    for batch in pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(
-        batch_size=batch_rows, columns=list(IMAGE_KEYS)
-    ):
+    for batch in image_batches(root, batch_rows):
         columns = [image_bytes(batch.column(key)).to_pylist() for key in IMAGE_KEYS]
         for offset in range(batch.num_rows):
             frame = np.stack([_png(col[offset]) for col in columns])
@@ -93,8 +112,19 @@ def decode_images(root: Path, out: np.ndarray, positions: np.ndarray, batch_rows
         raise ValueError(f"{root / DATA_FILE}: decoded {row} image rows, expected {len(positions)}")
 
 
+def image_batches(root: Path, batch_rows: int) -> Iterator[pa.RecordBatch]:
+    """The image columns of a store's data file, batch by batch: the file verified against its
+    recorded checksum first (once per process), pyarrow's errors naming the file."""
+    path = Path(root) / DATA_FILE
+    verify_part(Path(root), DATA_FILE)
+    try:
+        yield from pq.ParquetFile(path).iter_batches(batch_size=batch_rows, columns=list(IMAGE_KEYS))
+    except (pa.ArrowException, OSError) as err:
+        raise StoreError(f"{path} is not a readable Parquet file: {err}") from None
+
+
 def first_image_shape(root: Path) -> tuple[int, ...]:
-    batch = next(pq.ParquetFile(Path(root) / DATA_FILE).iter_batches(batch_size=1, columns=list(IMAGE_KEYS)))
+    batch = next(image_batches(root, 1))
     return (len(IMAGE_KEYS), *_png(image_bytes(batch.column(IMAGE_KEYS[0]))[0].as_py()).shape)
 
 
@@ -102,10 +132,12 @@ def read_labels(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
     """Phase y per frame, aligned to `frames` (of the store `demos`) on (episode_index,
     frame_index); labels made from another store's demonstrations are refused (check_labels)."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"phase label file {path} is a directory; give the labels parquet file")
     if not path.is_file():
         raise FileNotFoundError(f"phase label file {path} does not exist")
     check_labels(path, demos)
-    labels = pd.read_parquet(path, columns=["episode_index", "frame_index", "phase"])
+    labels = read_label_table(path, columns=["episode_index", "frame_index", "phase"])
     merged = frames[["episode_index", "frame_index"]].merge(
         labels, on=["episode_index", "frame_index"], how="left"
     )

@@ -11,7 +11,9 @@ the paper's single-segment rule holds and the release and retreat stay in phase 
 
 A label file records, in its Parquet key-value metadata, the store it was made from and that
 store's `demos_fingerprint` (a hash of the labeler's inputs, shared by the store and its
-rendered copy); `check_labels` refuses labels of another store, or written without it.
+rendered copy); `check_labels` refuses labels of another store, or written without it. It
+also records the step that wrote it (`label`: what --overwrite may replace) and the sha256 of
+its columns' values, verified by `read_label_table`, so a damaged file is refused.
 """
 
 from __future__ import annotations
@@ -25,9 +27,17 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.atomic import atomic_file
+from pamae.atomic import atomic_file, check_file_outputs, parquet_step, with_step
 from pamae.config import Setting, add_config_arguments, step_config
-from pamae.data.store import DATA_FILE, add_store_step_arguments, read_info, read_store
+from pamae.data.store import (
+    DATA_FILE,
+    StoreError,
+    add_store_step_arguments,
+    read_info,
+    read_parquet,
+    read_store,
+    verify_part,
+)
 
 PHASES = (0, 1, 2)
 # the labeler's thresholds, for every step that labels phases (label, eval, video)
@@ -40,6 +50,8 @@ THRESHOLDS = {
 LABELED_COLUMNS = ("episode_index", "frame_index", "observation.gripper", "observation.eef_pos")
 FINGERPRINT_KEY = b"pamae.demos_fingerprint"
 DEMOS_KEY = b"pamae.demos"
+CONTENT_KEY = b"pamae.content_sha256"  # sha256 of the label table's values (table_digest)
+STEP = "label"
 
 
 def phase_labels(
@@ -108,16 +120,60 @@ def demos_fingerprint(root: Path) -> str:
     and its rendered copy share it (their store_fingerprint differs: info.json changes)."""
     root = Path(root)
     info = read_info(root)
-    table = pq.read_table(root / DATA_FILE, columns=list(LABELED_COLUMNS))
+    verify_part(root, DATA_FILE, info)
+    table = read_parquet(root / DATA_FILE, columns=list(LABELED_COLUMNS))
     digest = hashlib.sha256(str(info.get("task", "")).encode())
-    for key in LABELED_COLUMNS:
+    feed_columns(digest, table, LABELED_COLUMNS)
+    return digest.hexdigest()[:16]
+
+
+def feed_columns(digest, table: pa.Table, columns) -> None:
+    """Add the values of `columns` of `table` (flattened, with name, dtype and length) to a hash."""
+    for key in columns:
         column = table.column(key).combine_chunks()
         if pa.types.is_fixed_size_list(column.type) or pa.types.is_list(column.type):
             column = column.flatten()
         values = np.ascontiguousarray(column.to_numpy(zero_copy_only=False))
         digest.update(f"{key}:{values.dtype.str}:{len(values)};".encode())
         digest.update(values.tobytes())
-    return digest.hexdigest()[:16]
+
+
+def table_digest(table: pa.Table) -> str:
+    """sha256 of every column's values of a label table (what CONTENT_KEY records)."""
+    digest = hashlib.sha256()
+    feed_columns(digest, table, table.column_names)
+    return digest.hexdigest()
+
+
+def is_label_file(path: Path) -> bool:
+    """A file `pamae label` wrote (what --overwrite may replace): its step recorded, or, from
+    an older pamae, a store fingerprint."""
+    if not Path(path).is_file():
+        return False
+    if parquet_step(path) == STEP:
+        return True
+    try:
+        return FINGERPRINT_KEY in (pq.read_schema(path).metadata or {})
+    except (OSError, pa.ArrowException):
+        return False
+
+
+def read_label_table(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
+    """A label file's table, refused (naming the file) when unreadable or when its values
+    differ from the sha256 recorded when it was written."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"phase label file {path} is a directory; give the labels parquet file")
+    table = read_parquet(path)
+    recorded = (table.schema.metadata or {}).get(CONTENT_KEY)
+    if recorded is not None:
+        found = table_digest(table)
+        if found != recorded.decode():
+            raise StoreError(
+                f"{path} is damaged: the sha256 of its values is {found[:16]}..., it recorded "
+                f"{recorded.decode()[:16]}... when it was written; run `pamae label` again"
+            )
+    return table.to_pandas()[columns] if columns is not None else table.to_pandas()
 
 
 def write_labels(labels: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False) -> None:
@@ -128,16 +184,23 @@ def write_labels(labels: pd.DataFrame, out: Path, demos: Path, overwrite: bool =
         **(table.schema.metadata or {}),
         FINGERPRINT_KEY: demos_fingerprint(demos).encode(),
         DEMOS_KEY: str(demos).encode(),
+        CONTENT_KEY: table_digest(table).encode(),
     }
-    with atomic_file(out, overwrite=overwrite) as tmp:
-        pq.write_table(table.replace_schema_metadata(metadata), tmp)
+    table = with_step(table.replace_schema_metadata(metadata), STEP)
+    with atomic_file(out, overwrite=overwrite, looks_ours=is_label_file, what="a phase label file") as tmp:
+        pq.write_table(table, tmp)
 
 
 def check_labels(path: Path, demos: Path) -> None:
     """Refuse the label file `path` for the store `demos` unless it was made from that store's
     demonstrations (equal demos_fingerprint); labels written without one are refused too."""
     path, demos = Path(path), Path(demos)
-    metadata = pq.read_schema(path).metadata or {}
+    if path.is_dir():
+        raise ValueError(f"phase label file {path} is a directory; give the labels parquet file")
+    try:
+        metadata = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException) as err:
+        raise StoreError(f"{path} is not a readable Parquet file: {err}") from None
     if FINGERPRINT_KEY not in metadata:
         raise ValueError(
             f"{path} records no store fingerprint (written before labels carried one), so it cannot "
@@ -163,8 +226,7 @@ def run(args: argparse.Namespace) -> None:
     from pamae.tasks import get_task
 
     _, thresholds = step_config(args, THRESHOLDS)
-    if args.out.exists() and not args.overwrite:
-        raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
+    check_file_outputs([args.out], args.overwrite, is_label_file, "a phase label file")
     store = read_store(args.demos)
     labels = label_store(store.frames, **thresholds)
     write_labels(labels, args.out, args.demos, overwrite=args.overwrite)

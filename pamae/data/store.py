@@ -20,13 +20,21 @@ Writes are atomic: everything goes to a sibling temporary directory that is rena
 place only when complete, so a failed or killed job never leaves a half-written store.
 `read_store` refuses non-finite states, actions or gripper openings and actions outside the
 controller's range [-1, 1] (a flipped byte in a Parquet page reads back as, say, 827.3).
+
+info.json's `pamae_files` records the sha256 and size of every other file of the store,
+hashed as it is written; a reader verifies each file it reads against it, once per file per
+process (`verify_part`), and refuses a damaged one, naming the file and what did not match
+(a store of an older pamae, without `pamae_files`, is read unverified). The store's
+fingerprint (a hash of info.json and the episodes) thereby covers the data file's content.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import io
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +55,8 @@ TASKS_FILE = Path("meta/tasks.parquet")
 EPISODES_FILE = Path("meta/episodes/chunk-000/file-000.parquet")
 LEGACY_EPISODES_FILE = Path("meta/episodes.parquet")  # stores written before issue 15
 STATS_FILE = Path("meta/stats.json")
+FILES_KEY = "pamae_files"  # info.json: {path in the store: {"sha256": hex, "bytes": size}}
+DIGEST = "sha256"
 # lerobot's defaults (limits for appending; we always write a single file of each kind)
 CHUNKS_SIZE = 1000
 DATA_FILES_SIZE_IN_MB = 100
@@ -260,6 +270,45 @@ def atomic_directory(out_dir: Path, overwrite: bool = False):
     return atomic.atomic_directory(out_dir, overwrite, is_store, "a store")
 
 
+class HashingSink(io.RawIOBase):
+    """A write-only file that hashes what passes through it, so a file's digest costs no
+    second read."""
+
+    def __init__(self, file):
+        super().__init__()
+        self.file, self.digest, self.size = file, hashlib.new(DIGEST), 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        written = self.file.write(data)
+        self.digest.update(memoryview(data)[:written])
+        self.size += written
+        return written
+
+    def tell(self) -> int:
+        return self.size
+
+    def record(self) -> dict:
+        return {DIGEST: self.digest.hexdigest(), "bytes": self.size}
+
+
+def write_hashed(path: Path, write) -> dict:
+    """Call write(sink) on a hashing sink over `path`; returns the file's {sha256, bytes}."""
+    with Path(path).open("wb") as file:
+        sink = HashingSink(file)
+        write(sink)  # pyarrow may close the sink; the file is closed by the with block
+    return sink.record()
+
+
+def file_record(path: Path) -> dict:
+    """{sha256, bytes} of a file as it is on disk."""
+    with Path(path).open("rb") as file:
+        digest = hashlib.file_digest(file, DIGEST)
+    return {DIGEST: digest.hexdigest(), "bytes": Path(path).stat().st_size}
+
+
 def write_store(
     out_dir: Path, info: dict, episodes: pd.DataFrame, frames: pd.DataFrame, overwrite: bool = False
 ) -> None:
@@ -300,13 +349,21 @@ def write_store(
         video_path=None,
         features=feature_spec(frames),
     )
+    tables = {
+        DATA_FILE: _to_table(frames),
+        EPISODES_FILE: pa.Table.from_pandas(episodes, preserve_index=False),
+        TASKS_FILE: pa.Table.from_pandas(tasks, preserve_index=True),
+    }
+    stats = json.dumps(frame_stats(frames), indent=1).encode()
     with atomic_directory(out_dir, overwrite=overwrite) as tmp:
         for part in (DATA_FILE, EPISODES_FILE, INFO_FILE):
             (tmp / part).parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(_to_table(frames), tmp / DATA_FILE)
-        pq.write_table(pa.Table.from_pandas(episodes, preserve_index=False), tmp / EPISODES_FILE)
-        pq.write_table(pa.Table.from_pandas(tasks, preserve_index=True), tmp / TASKS_FILE)
-        (tmp / STATS_FILE).write_text(json.dumps(frame_stats(frames), indent=1))
+        files = {
+            str(part): write_hashed(tmp / part, lambda sink, table=table: pq.write_table(table, sink))
+            for part, table in tables.items()
+        }
+        files[str(STATS_FILE)] = write_hashed(tmp / STATS_FILE, lambda sink: sink.write(stats))
+        info[FILES_KEY] = files
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
 
 
@@ -362,6 +419,64 @@ def read_info(root: Path) -> dict:
     return info
 
 
+# files verified by this process: (path, size, mtime, inode, recorded digest)
+_verified: set[tuple] = set()
+# files hashed by this process: (path, size, mtime, inode) -> {sha256, bytes}
+_hashed: dict[tuple, dict] = {}
+
+
+def current_record(path: Path) -> dict:
+    """file_record of `path`, hashed once per process (again only if the file changes)."""
+    status = os.stat(path)
+    key = (str(Path(path).resolve()), status.st_size, status.st_mtime_ns, status.st_ino)
+    if key not in _hashed:
+        _hashed[key] = file_record(path)
+    return _hashed[key]
+
+
+def part_digest(root: Path, part: Path, info: dict | None = None) -> str:
+    """The sha256 of a store's file: the verified one info.json records, or for a store of an
+    older pamae (no pamae_files) the file's own."""
+    info = read_info(root) if info is None else info
+    if FILES_KEY in info:
+        verify_part(root, part, info)
+        return info[FILES_KEY][str(part)][DIGEST]
+    return current_record(Path(root) / part)[DIGEST]
+
+
+def verify_part(root: Path, part: Path, info: dict | None = None) -> None:
+    """Refuse the file `part` of the store `root` if its size or sha256 differs from what
+    info.json's pamae_files recorded when the store was written; each file is hashed once per
+    process (again only if it changes on disk). Stores without pamae_files are not verified."""
+    root = Path(root)
+    info = read_info(root) if info is None else info
+    record = info.get(FILES_KEY, {}).get(str(part))
+    path = root / part
+    if record is None:
+        if FILES_KEY in info:
+            raise StoreError(f"{root / INFO_FILE} records no checksum of {part}: the store is not intact")
+        return
+    try:
+        status = os.stat(path)
+    except FileNotFoundError:
+        raise StoreError(f"store {root} is incomplete: {part} is missing") from None
+    key = (str(path.resolve()), status.st_size, status.st_mtime_ns, status.st_ino, record[DIGEST])
+    if key in _verified:
+        return
+    if status.st_size != record["bytes"]:
+        raise StoreError(
+            f"{path} is damaged: it holds {status.st_size} bytes, {root / INFO_FILE} recorded "
+            f"{record['bytes']} when the store was written; write the store again"
+        )
+    found = current_record(path)[DIGEST]
+    if found != record[DIGEST]:
+        raise StoreError(
+            f"{path} is damaged: its {DIGEST} is {found[:16]}..., {root / INFO_FILE} recorded "
+            f"{record[DIGEST][:16]}... when the store was written; write the store again"
+        )
+    _verified.add(key)
+
+
 def read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
     """pq.read_table with the file named in the error (pyarrow's own says '<Buffer>')."""
     try:
@@ -382,6 +497,8 @@ def read_store(root: Path, columns: list[str] | None = None) -> Store:
                 hint = f" ({LEGACY_EPISODES_FILE} marks a store of the older layout: collect it again)"
             raise StoreError(f"store {root} is incomplete: {part} is missing{hint}")
     info = read_info(root)
+    for part in (EPISODES_FILE, TASKS_FILE, DATA_FILE):
+        verify_part(root, part, info)
     episodes = read_parquet(root / EPISODES_FILE).to_pandas()
     tasks = read_parquet(root / TASKS_FILE).to_pandas()
     table = read_parquet(root / DATA_FILE, columns=columns)

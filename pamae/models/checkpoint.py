@@ -2,10 +2,17 @@
 
 Only tensors and primitive containers are stored, so `torch.load(weights_only=True)` reads
 them. Writes are atomic (pamae.atomic), so a crash never leaves a half-written checkpoint.
+
+Each checkpoint records `digests`: for each top-level entry, the sha256 of its content (every
+tensor's bytes, dtype and shape, every other value's repr, with the keys that lead to it),
+verified on load: torch.load checks no CRC, so a flipped byte inside a tensor would otherwise
+load as a silently different weight. A checkpoint without digests (an older pamae's, or one
+made by hand) loads unverified.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import torch
@@ -24,9 +31,60 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable or not what the caller needs; names the file."""
 
 
+DIGESTS_KEY = "digests"
+
+
+def _feed(digest, value, where: str) -> None:
+    """Add `value` (tensors, primitive containers, primitives) to the hash, keys included."""
+    if isinstance(value, torch.Tensor):
+        tensor = value.detach().cpu().contiguous()
+        digest.update(f"{where}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy())
+    elif isinstance(value, dict):
+        digest.update(f"{where}:dict{len(value)};".encode())
+        for key, item in value.items():
+            _feed(digest, item, f"{where}/{key!r}")
+    elif isinstance(value, list | tuple):
+        digest.update(f"{where}:{type(value).__name__}{len(value)};".encode())
+        for i, item in enumerate(value):
+            _feed(digest, item, f"{where}/{i}")
+    else:
+        digest.update(f"{where}={value!r};".encode())
+
+
+def payload_digests(payload: dict) -> dict[str, str]:
+    """sha256 of each top-level entry of a checkpoint (its digests aside)."""
+    digests = {}
+    for key, value in payload.items():
+        if key == DIGESTS_KEY:
+            continue
+        digest = hashlib.sha256()
+        _feed(digest, value, key)
+        digests[key] = digest.hexdigest()
+    return digests
+
+
 def save_checkpoint(path: Path, payload: dict) -> None:
+    payload = {"format": FORMAT, **payload}
+    payload[DIGESTS_KEY] = payload_digests(payload)
     with atomic_file(Path(path), overwrite=True) as tmp:
-        torch.save({"format": FORMAT, **payload}, tmp)
+        torch.save(payload, tmp)
+
+
+def verify_digests(path: Path, data: dict) -> None:
+    """Refuse a checkpoint whose content differs from the digests recorded when it was written."""
+    recorded = data.get(DIGESTS_KEY)
+    if recorded is None:
+        return
+    actual = payload_digests(data)
+    changed = sorted(key for key in set(recorded) | set(actual) if recorded.get(key) != actual.get(key))
+    if changed:
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt: the content of {', '.join(map(repr, changed))} differs "
+            f"from the sha256 recorded when it was written (recorded {str(recorded.get(changed[0]))[:16]}, "
+            f"found {str(actual.get(changed[0]))[:16]}); the file was damaged after it was written: "
+            "train it again or restore it from a copy"
+        )
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -39,6 +97,7 @@ def load_checkpoint(path: Path) -> dict:
         raise CheckpointError(f"checkpoint {path} is unreadable: {err}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a pamae checkpoint (format {FORMAT})")
+    verify_digests(path, data)
     return data
 
 
