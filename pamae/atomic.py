@@ -272,7 +272,7 @@ def atomic_files(
 def _publish(pairs: list[tuple[Path, Path]], overwrite: bool) -> None:
     """Move each temporary onto its output; if one fails, undo those already moved (the old
     files, kept aside as `.NAME.<random>` backups meanwhile, go back in place)."""
-    done: list[tuple[Path, Path | None]] = []  # (output, its backup)
+    done: list[tuple[Path, Path | None, bool]] = []  # (output, its backup, published)
     try:
         for tmp, path in pairs:
             backup = None
@@ -281,6 +281,7 @@ def _publish(pairs: list[tuple[Path, Path]], overwrite: bool) -> None:
                 os.close(handle)
                 backup = Path(name)
                 os.replace(path, backup)
+            done.append((path, backup, False))
             if overwrite:
                 os.replace(tmp, path)
             else:
@@ -290,15 +291,15 @@ def _publish(pairs: list[tuple[Path, Path]], overwrite: bool) -> None:
                     raise FileExistsError(
                         f"{path} was written by another process meanwhile; left as it is"
                     ) from None
-            done.append((path, backup))
+            done[-1] = (path, backup, True)
     except BaseException:
-        for path, backup in reversed(done):
+        for path, backup, published in reversed(done):
             if backup is not None:
                 os.replace(backup, path)
-            else:
+            elif published:
                 path.unlink(missing_ok=True)
         raise
-    for _, backup in done:
+    for _, backup, _ in done:
         if backup is not None:
             backup.unlink(missing_ok=True)
 

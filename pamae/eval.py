@@ -53,7 +53,7 @@ from tqdm import tqdm
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae import controls  # noqa: E402
-from pamae.atomic import atomic_file  # noqa: E402
+from pamae.atomic import atomic_files, check_file_outputs, with_step, written_by  # noqa: E402
 from pamae.config import RANDOMIZATION, Setting, add_config_arguments, step_config  # noqa: E402
 from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
@@ -399,9 +399,22 @@ def evaluate(
     return pd.DataFrame(episodes), pd.DataFrame(chunks)
 
 
-def write_parquet(frame: pd.DataFrame, out: Path, overwrite: bool = True) -> None:
-    with atomic_file(out, overwrite=overwrite) as tmp:
-        pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
+STEP = "eval"  # recorded in the tables' Parquet metadata: what --overwrite may replace
+WHAT = "an evaluation table"
+
+
+def check_outputs(out: Path, routing_out: Path, overwrite: bool) -> None:
+    """Refuse, before the first rollout, outputs that writing would refuse after the last."""
+    if Path(out).resolve() == Path(routing_out).resolve():
+        raise ValueError(f"--out and --routing-out are the same file {out}; give two paths")
+    check_file_outputs([out, routing_out], overwrite, written_by(STEP), WHAT)
+
+
+def write_tables(tables: dict[Path, pd.DataFrame], overwrite: bool) -> None:
+    """Write the episodes and routing tables together: both are replaced, or neither."""
+    with atomic_files(list(tables), overwrite, written_by(STEP), WHAT) as temporaries:
+        for tmp, frame in zip(temporaries, tables.values(), strict=True):
+            pq.write_table(with_step(pa.Table.from_pandas(frame, preserve_index=False), STEP), tmp)
 
 
 def expert_ids(text: str) -> list[int]:
@@ -482,9 +495,7 @@ def run(args: argparse.Namespace) -> None:
     noise = method_action_noise(config, args.method) if args.action_noise is None else args.action_noise
     if not args.policy.is_file():
         raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
-    for out in (args.out, args.routing_out):
-        if out.exists() and not args.overwrite:
-            raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    check_outputs(args.out, args.routing_out, args.overwrite)
     policy = load_policy(
         args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
     )
@@ -511,8 +522,7 @@ def run(args: argparse.Namespace) -> None:
     episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))
     if len(chunks):
         chunks.insert(0, "method", args.method)
-    write_parquet(chunks, args.routing_out, args.overwrite)
-    write_parquet(episodes, args.out, args.overwrite)
+    write_tables({args.routing_out: chunks, args.out: episodes}, args.overwrite)
     failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
     print(
         json.dumps({"task": args.task, "seed": args.seed, "success_rate": float(episodes["success"].mean())})

@@ -9,6 +9,7 @@ import shutil
 import struct
 import threading
 import zipfile
+from pathlib import Path
 
 import pandas as pd
 import pyarrow as pa
@@ -17,10 +18,20 @@ import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
+import pamae.eval as eval_module
+import pamae.models.policy as policy_module
 import pamae.training.loop as loop
-from pamae.atomic import OutputBusyError, atomic_file, lock_path, output_lock
+from pamae import cli
+from pamae.atomic import (
+    OutputBusyError,
+    atomic_file,
+    check_file_outputs,
+    lock_path,
+    output_lock,
+    parquet_step,
+)
 from pamae.data.dataset import DemoData, source_fingerprint
-from pamae.data.labels import demos_fingerprint
+from pamae.data.labels import demos_fingerprint, is_label_file, write_labels
 from pamae.data.render import render_store
 from pamae.data.store import (
     DATA_FILE,
@@ -34,6 +45,7 @@ from pamae.data.store import (
 )
 from pamae.models.checkpoint import CheckpointError, load_checkpoint
 from pamae.models.policy import load_policy
+from pamae.training.context import ContextCache, load_cache, save_cache
 
 torch.set_num_threads(1)
 
@@ -268,3 +280,93 @@ def test_a_damaged_label_file_is_refused(tiny, tmp_path):
     pq.write_table(table, labels)
     with pytest.raises(StoreError, match=rf"{labels} is damaged: the sha256 of its values"):
         DemoData(tiny["demos"], [labels])
+
+
+def test_a_damaged_context_cache_file_is_refused(tmp_path):
+    generator = torch.Generator().manual_seed(0)
+    cache = ContextCache(torch.randn(40, 5, 16, generator=generator), torch.ones(40, 5, dtype=torch.bool))
+    path = tmp_path / "context-abc-def.pt"
+    save_cache(path, cache)
+    torch.testing.assert_close(load_cache(path, 40).context, cache.context)
+    flip_inside_largest_tensor(path)
+    with pytest.raises(ValueError, match=rf"context cache {path} is damaged: .*delete it to recompute it"):
+        load_cache(path, 40)
+
+
+# --- --overwrite replaces only pamae's own outputs --------------------------------------------
+
+
+def test_label_overwrite_refuses_a_file_pamae_did_not_write(tiny, tmp_path, capsys):
+    mine = tmp_path / "afile.txt"
+    mine.write_text("my notes")
+    argv = ["label", "--scale", "smoke", "--demos", str(tiny["demos"][0]), "--out", str(mine), "--overwrite"]
+    assert cli.main(argv) == 1
+    assert "refuses to replace" in capsys.readouterr().err and "not a phase label file" in str(
+        pytest.raises(ValueError, check_file_outputs, [mine], True, is_label_file, "a phase label file").value
+    )
+    assert mine.read_text() == "my notes"
+    ours = tmp_path / "labels.parquet"
+    shutil.copy(tiny["labels"][0], ours)
+    assert is_label_file(ours) and parquet_step(ours) == "label"
+    labels = pd.read_parquet(ours)
+    write_labels(labels, ours, tiny["demos"][0], overwrite=True)  # its own file: replaced
+    with pytest.raises(ValueError, match="is not a phase label file written by pamae"):
+        write_labels(labels, mine, tiny["demos"][0], overwrite=True)
+    assert mine.read_text() == "my notes"
+
+
+def eval_argv(policy, out, routing, *extra):
+    argv = ["eval", "--scale", "smoke", "--policy", str(policy), "--method", "pi0", "--task", "drawer_cycle"]
+    return [*argv, "--seed", "0", "--out", str(out), "--routing-out", str(routing), *extra]
+
+
+@pytest.fixture
+def no_rollouts(monkeypatch):
+    """Evaluation that fails the test if it starts a rollout."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a rollout started before the outputs were checked")
+
+    monkeypatch.setattr(eval_module, "evaluate", refuse)
+    monkeypatch.setattr(policy_module, "load_policy", refuse)
+
+
+def test_eval_checks_its_outputs_before_the_first_rollout(tmp_path, capsys, no_rollouts):
+    policy = tmp_path / "model.pt"
+    policy.write_bytes(b"")
+    mine = tmp_path / "afile2.txt"
+    mine.write_text("my results")
+    assert cli.main(eval_argv(policy, mine, tmp_path / "r.parquet", "--overwrite")) == 1
+    assert "afile2.txt: it is not an evaluation table written by pamae" in capsys.readouterr().err
+    assert mine.read_text() == "my results"
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    assert cli.main(eval_argv(policy, folder, tmp_path / "r.parquet", "--overwrite")) == 1
+    assert f"{folder} is a directory; give the path of a file" in capsys.readouterr().err
+    assert cli.main(eval_argv(policy, tmp_path / "e.parquet", tmp_path / "e.parquet")) == 1
+    assert "are the same file" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile2.txt", "folder", "model.pt"]
+
+
+def test_the_episodes_and_routing_tables_are_written_together_or_not_at_all(tmp_path, monkeypatch):
+    out, routing = tmp_path / "e.parquet", tmp_path / "r.parquet"
+    old = pd.DataFrame({"success": [True]})
+    eval_module.write_tables({routing: old, out: old}, overwrite=False)
+    assert parquet_step(out) == parquet_step(routing) == "eval"
+    real_replace = os.replace
+
+    failed = []
+
+    def replace_failing_on_the_episodes(src, dst):
+        if Path(dst) == out and not failed:  # publishing the new episodes table (routing's is done)
+            failed.append(src)
+            raise OSError(28, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace_failing_on_the_episodes)
+    new = pd.DataFrame({"success": [False, False]})
+    with pytest.raises(OSError, match="No space left"):
+        eval_module.write_tables({routing: new, out: new}, overwrite=True)
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert pd.read_parquet(out).equals(old) and pd.read_parquet(routing).equals(old)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.parquet", "r.parquet"]

@@ -15,6 +15,7 @@ import torch
 from pamae.atomic import atomic_file
 from pamae.data.dataset import FrameDataset
 from pamae.device import to_device
+from pamae.models.checkpoint import payload_digests
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 
@@ -95,13 +96,25 @@ def cache_file(cache_dir: Path, key: str, fingerprint: str) -> Path:
 
 
 def save_cache(path: Path, cache: ContextCache) -> None:
-    """Atomic, and `shared`: parallel fine-tunes may race to write the same file."""
+    """Atomic, and `shared`: parallel fine-tunes may race to write the same file. The file
+    records the sha256 of its tensors, verified by load_cache (torch.load checks no CRC)."""
+    data = cache.to_dict()
+    data["digests"] = payload_digests(data)
     with atomic_file(Path(path), overwrite=True, shared=True) as tmp:
-        torch.save(cache.to_dict(), tmp)
+        torch.save(data, tmp)
 
 
 def load_cache(path: Path, rows: int) -> ContextCache:
-    data = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means the same thing here
+        raise ValueError(f"context cache {path} is unreadable: {err}; delete it to recompute it") from None
+    recorded = data.pop("digests", None)
+    if recorded is not None and recorded != payload_digests(data):
+        raise ValueError(
+            f"context cache {path} is damaged: its tensors differ from the sha256 recorded when it "
+            "was written; delete it to recompute it"
+        )
     cache = ContextCache(data["context"], data["mask"])
     if cache.context.shape[0] != rows or cache.mask.shape[0] != rows:
         raise ValueError(f"context cache {path} holds {cache.context.shape[0]} frames, the store has {rows}")
