@@ -5,14 +5,27 @@ is imported only when its subcommand runs, so `pamae label` does not pay for imp
 Every step takes `--config FILE --scale NAME` and reads its settings from that config
 (pamae.config.add_config_arguments / step_config); its other flags are the job's own (task,
 method, seed, paths) or override one setting each.
+
+A step started by Snakemake stops when Snakemake is gone (killed, say, with kill -9), instead
+of running on unseen for hours: it watches its Snakemake ancestor through a pidfd (Linux) and
+interrupts itself when that process ends (SIGINT: a KeyboardInterrupt, temporaries cleaned up;
+SIGKILL if it has not ended STOP_GRACE_S later). Not prctl(PR_SET_PDEATHSIG): that watches
+the direct parent, which under Snakemake is the job's shell, and that shell outlives a killed
+Snakemake. A step started any other way is left alone (it may be meant to outlive its shell).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
+import signal
 import sys
+import threading
+import time
 import traceback
+from pathlib import Path
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("pamae.data.collect", "run a task's scripted expert and store successful demos"),
@@ -33,6 +46,46 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 # errors a user can fix from the message alone: print it, no traceback
 USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, KeyError)
+STOP_GRACE_S = 30.0  # after Snakemake is gone: time to end cleanly before SIGKILL
+
+
+def snakemake_ancestor() -> int | None:
+    """The pid of the nearest ancestor process that is Snakemake (its program or script is
+    named `snakemake`), read from /proc; None if there is none (or no /proc)."""
+    pid = os.getppid()
+    while pid > 1:
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[:2]
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            return None
+        if any(os.path.basename(arg.decode(errors="replace")) == "snakemake" for arg in argv):
+            return pid
+        pid = int(stat.rsplit(")", 1)[1].split()[1])  # the field after the state: ppid
+    return None
+
+
+def stop_with_snakemake(grace_s: float = STOP_GRACE_S) -> int | None:
+    """Under Snakemake on Linux, start a daemon thread that interrupts this process when the
+    Snakemake ancestor ends; returns that ancestor's pid (None: nothing to watch)."""
+    pid = snakemake_ancestor() if hasattr(os, "pidfd_open") else None
+    if pid is None:
+        return None
+    try:
+        fd = os.pidfd_open(pid)
+    except OSError:  # gone already, or no pidfd support in this kernel
+        return None
+
+    def watch() -> None:
+        select.select([fd], [], [])  # a pidfd turns readable when its process ends
+        print(f"pamae: Snakemake (pid {pid}) is gone; stopping this job", file=sys.stderr, flush=True)
+        # SIGINT to the main thread: a KeyboardInterrupt there, also out of a blocking call
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+        time.sleep(grace_s)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="stop-with-snakemake", daemon=True).start()
+    return pid
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # the `pamae` command itself, not a call from Python
+        stop_with_snakemake()
     argv = list(sys.argv[1:] if argv is None else argv)
     top = build_parser()
     if not argv or argv[0] not in COMMANDS:

@@ -3,11 +3,16 @@ artifacts pamae writes and reads, --overwrite of pamae's own outputs only."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
+import signal
 import struct
+import subprocess
+import sys
 import threading
+import time
 import zipfile
 from pathlib import Path
 
@@ -370,3 +375,58 @@ def test_the_episodes_and_routing_tables_are_written_together_or_not_at_all(tmp_
     monkeypatch.setattr(os, "replace", real_replace)
     assert pd.read_parquet(out).equals(old) and pd.read_parquet(routing).equals(old)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e.parquet", "r.parquet"]
+
+
+# --- a job dies with its Snakemake -----------------------------------------------------------
+
+JOB = """
+import os, sys, time
+from pamae.cli import stop_with_snakemake
+watched = stop_with_snakemake(grace_s=5)
+open(sys.argv[1] + ".tmp", "w").write(f"{os.getpid()} {watched}")
+os.replace(sys.argv[1] + ".tmp", sys.argv[1])
+try:
+    time.sleep(60)
+except KeyboardInterrupt:
+    open(sys.argv[2], "w").write("interrupted")
+"""
+FAKE_SNAKEMAKE = """
+import subprocess, sys, time
+job, started, ended = sys.argv[1:4]
+subprocess.Popen(["bash", "-c", f"{sys.executable} {job} {started} {ended}; true"])  # a job's shell
+time.sleep(60)
+"""
+
+
+def wait_for(path, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return path.exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "pidfd_open") or not Path("/proc").is_dir(), reason="Linux only")
+def test_a_step_started_by_snakemake_stops_when_snakemake_is_killed(tmp_path):
+    """kill -9 of Snakemake: its job (a grandchild, behind the job's shell) interrupts itself."""
+    (tmp_path / "job.py").write_text(JOB)
+    (tmp_path / "snakemake").write_text(FAKE_SNAKEMAKE)
+    started, ended = tmp_path / "started", tmp_path / "ended"
+    fake = subprocess.Popen(
+        [sys.executable, str(tmp_path / "snakemake"), *map(str, (tmp_path / "job.py", started, ended))]
+    )
+    try:
+        assert wait_for(started, 30)
+        _, watched = started.read_text().split()
+        assert watched == str(fake.pid)  # found through the shell between them
+        fake.kill()  # kill -9
+        fake.wait()
+        assert wait_for(ended, 10) and ended.read_text() == "interrupted"
+    finally:
+        fake.kill()
+        if started.exists() and not ended.exists():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(started.read_text().split()[0]), signal.SIGKILL)
+
+
+def test_a_step_started_otherwise_watches_nothing():
+    assert cli.stop_with_snakemake() is None  # pytest's ancestors are not Snakemake
