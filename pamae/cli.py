@@ -55,7 +55,7 @@ def snakemake_ancestor() -> int | None:
     pid = os.getppid()
     while pid > 1:
         try:
-            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[:2]
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[:3]  # python -m snakemake
             stat = Path(f"/proc/{pid}/stat").read_text()
         except OSError:
             return None
