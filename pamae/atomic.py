@@ -21,10 +21,12 @@ whose key-value metadata names the step that wrote it (`with_step`, `parquet_ste
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import glob
 import os
 import shutil
+import sys
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -59,13 +61,33 @@ def _holder(fd: int) -> str:
     return f"pid {text}" if text.isdigit() else "a process that did not record its pid yet"
 
 
+NO_LOCKS = (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS)  # flock unsupported here
+_warned_unlocked: set[str] = set()
+
+
+def _warn_unlocked(lock: Path, err: OSError) -> None:
+    if str(lock.parent) not in _warned_unlocked:
+        _warned_unlocked.add(str(lock.parent))
+        print(
+            f"pamae: warning: {lock.parent} does not support file locks ({err.strerror}); "
+            "concurrent writers of one output are not kept apart there",
+            file=sys.stderr,
+        )
+
+
 def _acquire(lock: Path) -> int:
     """flock `lock` exclusively, or refuse; returns the open descriptor, with our pid in the file."""
     while True:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        except OSError as err:
+            if err.errno in NO_LOCKS:  # a file system without flock: write unlocked, as before
+                _warn_unlocked(lock, err)
+                return fd
+            if not isinstance(err, BlockingIOError):
+                os.close(fd)
+                raise
             holder = _holder(fd)
             os.close(fd)
             output = lock.parent / lock.name[1 : -len(LOCK_SUFFIX)]

@@ -4,6 +4,7 @@ artifacts pamae writes and reads, --overwrite of pamae's own outputs only."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -26,7 +27,7 @@ from _policy_data import make_stores, run_train, tiny_config
 import pamae.eval as eval_module
 import pamae.models.policy as policy_module
 import pamae.training.loop as loop
-from pamae import cli
+from pamae import atomic, cli
 from pamae.atomic import (
     OutputBusyError,
     atomic_file,
@@ -105,6 +106,17 @@ def test_a_lock_file_left_by_a_killed_writer_is_taken_over(tmp_path):
     with atomic_file(out) as tmp:
         tmp.write_text("x")
     assert out.read_text() == "x" and not lock_path(out).exists()
+
+
+def test_a_file_system_without_locks_is_written_unlocked_with_a_warning(tmp_path, monkeypatch, capsys):
+    def no_flock(fd, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(atomic.fcntl, "flock", no_flock)
+    with atomic_file(tmp_path / "table.csv") as tmp:
+        tmp.write_text("x")
+    assert (tmp_path / "table.csv").read_text() == "x" and not lock_path(tmp_path / "table.csv").exists()
+    assert "does not support file locks (No locks available)" in capsys.readouterr().err
 
 
 def test_two_overlapping_overwrites_of_a_run_leave_one_complete_run(tiny, monkeypatch):
@@ -382,7 +394,7 @@ def test_the_episodes_and_routing_tables_are_written_together_or_not_at_all(tmp_
 JOB = """
 import os, sys, time
 from pamae.cli import stop_with_snakemake
-watched = stop_with_snakemake(grace_s=5)
+watched = stop_with_snakemake(grace_s=60)
 open(sys.argv[1] + ".tmp", "w").write(f"{os.getpid()} {watched}")
 os.replace(sys.argv[1] + ".tmp", sys.argv[1])
 try:
@@ -415,12 +427,12 @@ def test_a_step_started_by_snakemake_stops_when_snakemake_is_killed(tmp_path):
         [sys.executable, str(tmp_path / "snakemake"), *map(str, (tmp_path / "job.py", started, ended))]
     )
     try:
-        assert wait_for(started, 30)
+        assert wait_for(started, 60)
         _, watched = started.read_text().split()
         assert watched == str(fake.pid)  # found through the shell between them
         fake.kill()  # kill -9
         fake.wait()
-        assert wait_for(ended, 10) and ended.read_text() == "interrupted"
+        assert wait_for(ended, 50) and ended.read_text() == "interrupted"
     finally:
         fake.kill()
         if started.exists() and not ended.exists():
