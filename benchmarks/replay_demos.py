@@ -8,7 +8,8 @@ policy that fails them fails at reproducing the demonstrated motion (closed-loop
 not at adapting to the scene. Each of the first `--replays` demos of a task is replayed on the
 trial states of evaluation seed 0 (`--eval-seed-start`, `--trials`, as `pamae eval` draws them)
 in an env built with the store's own arguments; after its last action the arm holds still with
-the last gripper command until the task's time limit. No rendering, one CPU thread.
+the last gripper command until the task's time limit (pamae.references.replay_episode, which
+the report's blind-replay reference rows run too). No rendering, one CPU thread.
 """
 
 from __future__ import annotations
@@ -20,33 +21,20 @@ import numpy as np
 
 import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
 from pamae.data.store import read_store
+from pamae.references import demo_actions, replay_episode
 from pamae.sim import robosuite
-from pamae.tasks.base import PamaeTask
-
-
-def replay_succeeds(env: PamaeTask, actions: np.ndarray, env_seed: int) -> bool:
-    """Replay `actions` from the trial state of `env_seed`, then hold until the time limit."""
-    env.reset_episode(env_seed)
-    hold = np.zeros(actions.shape[1])
-    hold[-1] = actions[-1, -1]
-    for t in range(env.horizon):
-        env.step(np.asarray(actions[t] if t < len(actions) else hold, dtype=np.float64))
-        if env._check_success():
-            return True
-    return False
 
 
 def replay_task(store_dir: Path, replays: int, eval_seeds: list[int]) -> np.ndarray:
     """Success matrix (replays, trials) of the store's first demos on the given env seeds."""
-    store = read_store(store_dir, columns=["episode_index", "frame_index", "action"])
+    store = read_store(store_dir, columns=["episode_index"])
     env_args = store.info["env_args"]
     env = robosuite.make(env_args["env_name"], **env_args["env_kwargs"], has_offscreen_renderer=False)
-    frames = store.frames.sort_values(["episode_index", "frame_index"])
     episodes = store.episodes["episode_index"].to_list()[:replays]
     results = np.zeros((len(episodes), len(eval_seeds)), dtype=bool)
     for i, episode in enumerate(episodes):
-        actions = np.stack(frames.loc[frames["episode_index"] == episode, "action"].to_numpy())
-        results[i] = [replay_succeeds(env, actions, seed) for seed in eval_seeds]
+        _, actions = demo_actions(store_dir, episode)
+        results[i] = [replay_episode(env, actions, seed, env.horizon).success for seed in eval_seeds]
     env.close()
     return results
 

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),
     "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
     "eval": ("pamae.eval", "seeded closed-loop rollouts of a trained policy on one task"),
+    "reference": ("pamae.references", "scripted expert or blind demo replay on the methods' trial states"),
     "video": ("pamae.video", "MP4 of one evaluation trial, replayed exactly, with phase and expert labels"),
     "method-summary": ("pamae.summarize", "one method's success per task with Wilson intervals"),
     "figures": ("pamae.figures", "success, expert-usage and training-curve figures"),

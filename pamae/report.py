@@ -5,11 +5,16 @@ files that `pamae eval` wrote; the paper's own numbers are read from reports/pap
 methods the tables show, in which order and under which names, is the config's `report:` block;
 the routing analysis covers the methods of kind pamae (Layout).
 
-    table1.csv       Method x task success (%) + Avg., as the paper's Table I
+    table1.csv       Method x task success (%) + Avg., as the paper's Table I; below the methods
+                     (kind "method") the reference rows (kind "reference": the scripted expert
+                     and the blind replay of a demo, pamae.references, on the same trial states;
+                     the config's report.references), which never enter a claim
     table2.csv       task x ablation success (%) + Avg., as the paper's Table II
-    success.csv      long form: successes, trials, rate, Wilson 95% interval per (method, task)
-    averages.csv     per-method average over tasks with an episode-level bootstrap 95% interval
-                     stratified by (task, seed): it covers trial sampling, not training seeds
+    success.csv      long form: successes, trials, rate, Wilson 95% interval per (method, task),
+                     the references' rows included
+    averages.csv     per-method (and per-reference) average over tasks with an episode-level
+                     bootstrap 95% interval stratified by (task, seed): it covers trial
+                     sampling, not training seeds
     claims.csv       each of the paper's claims (and a positive control) as a paired comparison
                      per matched episode (pamae.claims): difference, bootstrap interval, exact
                      McNemar p, the exact MDE and power at the claimed gain, the verdict, and the
@@ -23,7 +28,7 @@ the routing analysis covers the methods of kind pamae (Layout).
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -65,16 +70,23 @@ TASK_COLUMNS = {
 @dataclass(frozen=True)
 class Layout:
     """What the report shows: Table I's rows and Table II's columns (method -> label, in order;
-    the config's report.table1 and report.table2) and the PAMAE variants of the routing table."""
+    the config's report.table1 and report.table2), the PAMAE variants of the routing table and
+    Table I's reference rows (reference -> label, report.references)."""
 
     table1: dict[str, str]
     table2: dict[str, str]
     pamae: tuple[str, ...]
+    references: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_config(cls, config: dict) -> Layout:
         report = config["report"]
-        return cls(dict(report["table1"]), dict(report["table2"]), tuple(methods_of_kind(config, "pamae")))
+        return cls(
+            dict(report["table1"]),
+            dict(report["table2"]),
+            tuple(methods_of_kind(config, "pamae")),
+            dict(report.get("references", {})),
+        )
 
 
 def success_cells(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -132,8 +144,23 @@ def percent_table(cells: pd.DataFrame, averages: pd.DataFrame, methods: dict[str
     return table.round(1)
 
 
-def table1(cells: pd.DataFrame, averages: pd.DataFrame, rows: dict[str, str]) -> pd.DataFrame:
-    return percent_table(cells, averages, rows).rename_axis("Method").reset_index()
+METHOD, REFERENCE = "method", "reference"  # table1.csv's `kind` column
+
+
+def table1(
+    cells: pd.DataFrame,
+    averages: pd.DataFrame,
+    rows: dict[str, str],
+    references: dict[str, str] | None = None,
+) -> pd.DataFrame:
+    """The methods' rows in `rows` order, then the references' (kind marks which is which)."""
+    parts = []
+    for kind, labels in ((METHOD, rows), (REFERENCE, references or {})):
+        part = percent_table(cells, averages, labels).rename_axis("Method").reset_index()
+        part.insert(1, "kind", kind)
+        if kind == METHOD or len(part):
+            parts.append(part)
+    return pd.concat(parts, ignore_index=True)
 
 
 def table2(cells: pd.DataFrame, averages: pd.DataFrame, columns: dict[str, str]) -> pd.DataFrame:
@@ -274,6 +301,29 @@ def routing_markdown(routing: pd.DataFrame, paper_dir: Path) -> list[str]:
     return lines
 
 
+def references_markdown(rows: pd.DataFrame, avg: pd.DataFrame, labels: dict[str, str]) -> list[str]:
+    """Table I's reference rows: neither a method nor in the paper, and never in a claim."""
+    if rows.empty:
+        return []
+    reference_of = {v: k for k, v in labels.items()}
+    lines = [
+        "",
+        "References, not methods (no policy; docs/references.md), on the same trial states: the scripted "
+        "expert that collected the demos, in closed loop on the simulator's state, and the blind replay "
+        "of the first fine-tuning demo's recorded actions from each trial's start state. "
+        "They enter no claim.",
+        "",
+        "| Reference | " + " | ".join(TASK_COLUMNS.values()) + " | Avg. (trials 95% CI) |",
+        "|---|" + "---|" * (len(TASK_COLUMNS) + 1),
+    ]
+    for _, row in rows.iterrows():
+        a = avg.loc[reference_of[row["Method"]]]
+        cells = " | ".join(points(row[c], signed=False) for c in TASK_COLUMNS.values())
+        interval = f"{100 * a['ci_low']:.1f}-{100 * a['ci_high']:.1f}"
+        lines.append(f"| {row['Method']} | {cells} | {row['Avg.']:.1f} ({interval}) |")
+    return lines
+
+
 def comparison_markdown(
     ours1: pd.DataFrame,
     ours2: pd.DataFrame,
@@ -305,7 +355,7 @@ def comparison_markdown(
         "|---|" + "---|" * (len(TASK_COLUMNS) + 2),
     ]
     method_of = {v: k for k, v in layout.table1.items()}
-    for _, row in ours1.iterrows():
+    for _, row in ours1[ours1["kind"] == METHOD].iterrows():
         name = row["Method"]
         cells = [f"{row[c]:.1f} / {paper1.loc[name, c]:.1f}" for c in TASK_COLUMNS.values()]
         a = avg.loc[method_of[name]]
@@ -315,6 +365,7 @@ def comparison_markdown(
             + f" | {row['Avg.']:.1f} ({100 * a['ci_low']:.1f}-{100 * a['ci_high']:.1f})"
             + f" | {paper1.loc[name, 'Avg.']:.1f} |"
         )
+    lines += references_markdown(ours1[ours1["kind"] == REFERENCE], avg, layout.references)
     lines += [
         "",
         "## Table II: ablations, success (%), ours / paper",
@@ -345,10 +396,28 @@ def load_tables(files: list[Path]) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
+def reference_episodes(references: pd.DataFrame, labels: dict[str, str], methods: set[str]) -> pd.DataFrame:
+    """The reference episodes the layout shows; a reference named like a method is refused (its
+    episodes would be pooled with the method's)."""
+    if references.empty:
+        return references
+    clash = sorted(set(references["method"]) & methods)
+    if clash:
+        raise ValueError(f"--references holds episodes of {', '.join(clash)}, which are methods' names")
+    return references[references["method"].isin(list(labels))]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)  # the tables' methods and labels, the scale's name for the headings
     parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="episode parquet files")
     parser.add_argument("--routing", type=Path, nargs="+", required=True, help="routing parquet files")
+    parser.add_argument(
+        "--references",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="episode parquet files of `pamae reference` (Table I's reference rows; no claims)",
+    )
     parser.add_argument("--paper", type=Path, default=Path("reports/paper"), help="paper's numbers")
     parser.add_argument("--out-dir", type=Path, default=Path("reports"), help="where tables go")
 
@@ -358,8 +427,11 @@ def run(args: argparse.Namespace) -> None:
     layout = Layout.from_config(config)
     episodes = load_tables(args.episodes)
     chunks = load_tables(args.routing)
-    cells, averages = success_cells(episodes), method_averages(episodes)
-    ours1, ours2 = table1(cells, averages, layout.table1), table2(cells, averages, layout.table2)
+    references = reference_episodes(load_tables(args.references), layout.references, set(episodes["method"]))
+    scored = pd.concat([episodes, references], ignore_index=True) if len(references) else episodes
+    cells, averages = success_cells(scored), method_averages(scored)
+    ours1 = table1(cells, averages, layout.table1, layout.references)
+    ours2 = table2(cells, averages, layout.table2)
     routing = routing_table(chunks, layout.pamae) if len(chunks) else pd.DataFrame()
     claims = claims_table(episodes, args.paper, layout)
     out = args.out_dir

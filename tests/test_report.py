@@ -97,6 +97,7 @@ def run_report(tmp_path, episodes: pd.DataFrame, chunks: pd.DataFrame, config=DE
         scale="smoke",
         episodes=[tmp_path / "episodes.parquet"],
         routing=[tmp_path / "routing.parquet"],
+        references=[],
         paper=PAPER,
         out_dir=tmp_path / "reports",
     )
@@ -121,11 +122,11 @@ def paper_average(table: str, method_name: str) -> float:
 
 def test_table1_has_the_papers_shape_and_our_numbers(report_dir):
     table = pd.read_csv(report_dir / "table1.csv")
-    assert table.columns.tolist() == ["Method", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
-    assert table["Method"].tolist() == list(LAYOUT.table1.values())
-    row = table.set_index("Method").loc["PAMAE(pi0)"]
-    assert (row == 80.0).all()
-    assert (table.set_index("Method").loc["pi0"] == 50.0).all()
+    assert table.columns.tolist() == ["Method", "kind", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
+    assert table["Method"].tolist() == list(LAYOUT.table1.values()) and (table["kind"] == "method").all()
+    rows = table.set_index("Method").drop(columns="kind")
+    assert (rows.loc["PAMAE(pi0)"] == 80.0).all()
+    assert (rows.loc["pi0"] == 50.0).all()
 
 
 def test_table2_has_tasks_as_rows_and_ablations_as_columns(report_dir):

@@ -127,9 +127,10 @@ def test_smoke_reports_have_the_papers_shape(smoke_run):
     for name in FIGURES:
         assert (reports / "figures" / name).stat().st_size > 1000, name
     table1 = pd.read_csv(reports / "table1.csv")
-    assert table1.columns.tolist() == ["Method", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
-    assert len(table1) == 6 and table1.iloc[:, 1:].notna().all().all()
-    assert table1.iloc[:, 1:].apply(lambda c: c.between(0, 100)).all().all()
+    assert table1.columns.tolist() == ["Method", "kind", "T.C.", "D.C.", "L.O.", "S.I.", "C.U.", "Avg."]
+    assert table1["kind"].tolist() == ["method"] * 6 + ["reference"] * 2  # the expert, the blind replay
+    assert table1.iloc[:, 2:].notna().all().all()
+    assert table1.iloc[:, 2:].apply(lambda c: c.between(0, 100)).all().all()
     table2 = pd.read_csv(reports / "table2.csv")
     assert table2.columns.tolist() == ["Task", "Base", "-S1", "-R", "-P", "Full"] and len(table2) == 6
     routing = pd.read_csv(reports / "routing.csv")

@@ -5,6 +5,7 @@ rule report:
     input:
         episodes=eval_outputs(".parquet"),
         routing=eval_outputs(".routing.parquet"),
+        references=reference_outputs(),
         summaries=expand(f"{RESULTS}/methods/{{method}}/summary.csv", method=METHODS),
         paper=[
             str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv", "routing.csv")
@@ -24,7 +25,7 @@ rule report:
         paper=lambda w, input: Path(input.paper[0]).parent,
         out_dir=lambda w, output: Path(output.table1).parent,
         # what the job reads: the tables' methods and labels in order, the PAMAE variants
-        layout=as_json([list(config["report"]["table1"].items()), list(config["report"]["table2"].items())]),
+        layout=as_json([list(config["report"][table].items()) for table in ("table1", "table2", "references")]),
         pamae=PAMAE_METHODS,
     log:
         f"{RESULTS}/logs/report.log",
@@ -34,7 +35,8 @@ rule report:
         **resources_of("report"),
     shell:
         "pamae report --config {params.config} --scale {params.scale} --episodes {input.episodes}"
-        " --routing {input.routing} --paper {params.paper} --out-dir {params.out_dir} > {log} 2>&1"
+        " --routing {input.routing} --references {input.references} --paper {params.paper}"
+        " --out-dir {params.out_dir} > {log} 2>&1"
 
 
 rule params_table:

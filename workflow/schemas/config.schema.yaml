@@ -230,6 +230,12 @@ properties:
     properties:
       table1: {$ref: "#/$defs/labels"}  # Table I: one row per method
       table2: {$ref: "#/$defs/labels"}  # Table II: one column per method
+      # Table I's reference rows below the methods (pamae.references), reference -> label, in order
+      references:
+        type: object
+        default: {}
+        propertyNames: {enum: [expert, replay]}
+        additionalProperties: {type: string, minLength: 1}
   # optional: absent (or without methods), the `videos` target has nothing to make
   videos:
     type: object

@@ -1,0 +1,50 @@
+# Reference rows of Table I: the scripted expert and the blind replay of a training demo, on
+# every (seed, task) trial state the methods are evaluated on (pamae.references). No policy,
+# no rendering: seconds per job.
+
+REFERENCES = list(config["report"]["references"])
+
+
+def reference_outputs():
+    """Every reference episode file the report reads (references x seeds x tasks)."""
+    return expand(
+        f"{RESULTS}/references/{{reference}}/seed{{seed}}/{{task}}.parquet",
+        reference=REFERENCES,
+        seed=SEEDS,
+        task=TASKS,
+    )
+
+
+def replayed_demos(wildcards):
+    """The replay reference replays a demo of the task's fine-tuning store; the expert reads none."""
+    return {"demos": f"{RESULTS}/demos/{wildcards.task}"} if wildcards.reference == "replay" else {}
+
+
+rule reference:
+    input:
+        unpack(replayed_demos),
+        code=task_code("reference"),
+    output:
+        f"{RESULTS}/references/{{reference}}/seed{{seed}}/{{task}}.parquet",
+    wildcard_constraints:
+        reference="expert|replay",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        # what the job reads (pamae reference's SETTINGS)
+        trials=SCALE_CFG["eval"]["trials"],
+        max_steps=SCALE_CFG["eval"]["max_steps"],
+        seed_start=config["eval_seed_start"],
+        randomization=RANDOMIZATION,
+        demos=lambda w, input: f"--demos {input.demos}" if "demos" in input.keys() else "",
+    benchmark:
+        f"{RESULTS}/benchmarks/references/{{reference}}/seed{{seed}}/{{task}}.tsv"
+    log:
+        f"{RESULTS}/logs/references/{{reference}}/seed{{seed}}/{{task}}.log",
+    conda:
+        CONDA_ENV
+    resources:
+        **resources_of("reference"),
+    shell:
+        "pamae reference --config {params.config} --scale {params.scale} --reference {wildcards.reference}"
+        " --task {wildcards.task} --seed {wildcards.seed} {params.demos} --out {output} --overwrite > {log} 2>&1"
