@@ -1,28 +1,20 @@
 # Reference rows of Table I: the scripted expert and the blind replay of a training demo, on
 # every (seed, task) trial state the methods are evaluated on (pamae.references). No policy,
-# no rendering: seconds per job.
+# no rendering: 1.5-3 minutes per 50-trial job (docs/references.md).
 
-REFERENCES = list(config["report"]["references"])
-
-
-def reference_outputs():
-    """Every reference episode file the report reads (references x seeds x tasks)."""
-    return expand(
-        f"{RESULTS}/references/{{reference}}/seed{{seed}}/{{task}}.parquet",
-        reference=REFERENCES,
-        seed=SEEDS,
-        task=TASKS,
-    )
-
-
-def replayed_demos(wildcards):
-    """The replay reference replays a demo of the task's fine-tuning store; the expert reads none."""
-    return {"demos": f"{RESULTS}/demos/{wildcards.task}"} if wildcards.reference == "replay" else {}
+# every reference episode file the report reads (references x seeds x tasks)
+REFERENCE_OUTPUTS = expand(
+    f"{RESULTS}/references/{{reference}}/seed{{seed}}/{{task}}.parquet",
+    reference=list(config["report"]["references"]),
+    seed=SEEDS,
+    task=TASKS,
+)
 
 
 rule reference:
     input:
-        unpack(replayed_demos),
+        # the replay reference replays a demo of the task's fine-tuning store; the expert reads none
+        unpack(lambda w: {"demos": f"{RESULTS}/demos/{w.task}"} if w.reference == "replay" else {}),
         code=task_code("reference"),
     output:
         f"{RESULTS}/references/{{reference}}/seed{{seed}}/{{task}}.parquet",

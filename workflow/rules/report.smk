@@ -5,7 +5,7 @@ rule report:
     input:
         episodes=eval_outputs(".parquet"),
         routing=eval_outputs(".routing.parquet"),
-        references=reference_outputs(),
+        references=REFERENCE_OUTPUTS,
         summaries=expand(f"{RESULTS}/methods/{{method}}/summary.csv", method=METHODS),
         paper=[
             str(REPO / "reports" / "paper" / name) for name in ("table1.csv", "table2.csv", "routing.csv")
