@@ -45,7 +45,7 @@ $defs:
         default: {}
         propertyNames:
           enum: [default, collect, render, label, data_summary, contact_sheet, pretrain, finetune,
-                 evaluate, method_summary, report, params_table, figures, validation_report, video]
+                 evaluate, reference, method_summary, report, params_table, figures, validation_report, video]
         additionalProperties:
           type: object
           additionalProperties: false
