@@ -6,7 +6,7 @@ For each task, in one run on one machine: zero-action `env.step`s per second thr
 robosuite's own per-substep control (`robot.control`, observables sampled every substep: the
 code before the lean path) and through ours (with the observables off, as collection and
 evaluation build their envs), and the floor, the raw `mujoco.mj_step` calls of the same
-physics substeps. Goals (issue 14): ours at least 3x robosuite's, and at most 3.5x the floor.
+physics substeps. Goals: ours at least 3x robosuite's, and at most 3.5x the floor.
 Every figure is the best of --repeats runs (the least noisy estimate on a shared machine).
 """
 

@@ -1,4 +1,4 @@
-"""Evaluation throughput: a whole evaluation job, the way before issue 14 and the way now.
+"""Evaluation throughput: a whole evaluation job, the way before the lean control path and now.
 
     python benchmarks/bench_eval.py --policy results/cpu/methods/pamae_pi0/seed0/train/model.pt \
         [--task shelf_insert] [--trials 20] [--execute 8] [--randomization 0.1] [--max-steps N]
@@ -6,7 +6,7 @@
 In one run on one machine, the same `pamae.eval.evaluate` job (same trials, same policy):
 
 - before: trials one at a time (`batch=1`), robosuite's own per-substep control and every
-  robosuite observable sampled at every substep, which is what the code before issue 14 did
+  robosuite observable sampled at every substep, which is what the code before the lean path did
   (it also checked success twice per step and garbage-collected the whole heap, which this
   emulation does not: it runs inside today's `evaluate`, frozen heap included; a conservative
   "before");

@@ -1,4 +1,4 @@
-"""The diagnostics of issue 13 (docs/diagnostics.md): runs them beside a workflow run, then prints.
+"""The diagnostics of docs/diagnostics.md: runs them beside a workflow run, then prints.
 
     # pi0 whose backbone also reads the simulator's object state, and PAMAE on it
     python benchmarks/diagnostics.py privileged --results results/cpu --seeds 0 1

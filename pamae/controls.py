@@ -1,4 +1,4 @@
-"""Positive controls (DESIGN.md §9): a trained method's own checkpoint, deliberately degraded.
+"""Positive controls (docs/design.md §9): a trained method's own checkpoint, deliberately degraded.
 
 A control is an entry of `methods:` with `kind: control`; it is never trained:
 

@@ -1,4 +1,4 @@
-"""`pamae eval`: seeded closed-loop rollouts of one policy on one task (DESIGN.md §9).
+"""`pamae eval`: seeded closed-loop rollouts of one policy on one task (docs/design.md §9).
 
 Trial i of training seed s starts from the env seed `eval_seed_start + s * trials + i`: disjoint
 from the demo seeds, and the same for every method, so methods are compared on paired states.

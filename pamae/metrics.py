@@ -1,4 +1,4 @@
-"""Evaluation metrics of the paper (Sec. IV-B) and their uncertainty (DESIGN.md §9).
+"""Evaluation metrics of the paper (Sec. IV-B) and their uncertainty (docs/design.md §10).
 
 - success rate with a Wilson 95% score interval per (method, task) cell;
 - the task-averaged success (tasks weigh equally, like Table I's Avg.) with a percentile
@@ -216,7 +216,7 @@ def normalized_mutual_information(dominant: Sequence[int], phases: Sequence[int]
 
 
 def primary_expert(phase: int) -> int:
-    """The expert a phase's prior p^(y) puts its largest mass on: 2y (DESIGN.md §7)."""
+    """The expert a phase's prior p^(y) puts its largest mass on: 2y (docs/design.md §7)."""
     return 2 * int(phase)
 
 

@@ -53,7 +53,7 @@ TASK_COLUMNS = {
 EPISODE_KEYS = ["task", "seed", "trial"]  # trial states and flow noise are shared across methods
 BOOTSTRAP_SEED = 0
 ALPHA = 0.05  # two-sided significance level of every verdict (power 0.8 for the MDE)
-# DESIGN.md §9: pi0_noisy is pi0 with noise on the executed actions, tuned to lose 10 points.
+# docs/design.md §9: pi0_noisy is pi0 with noise on the executed actions, tuned to lose 10 points.
 # This is the design target the control must detect, not a result.
 CONTROL_DESIGNED_DROP = 0.10
 # success averages are sums of k/n fractions, whose float noise (~1e-17) must not decide a

@@ -2,7 +2,7 @@
 
 Rollout success at our budgets resolves differences of ~10 points at best; the flow-matching
 loss on demo frames that training never saw resolves much smaller ones and costs seconds, so
-the protocol is chosen on it and rollouts confirm it (DESIGN.md §8).
+the protocol is chosen on it and rollouts confirm it (docs/design.md §8).
 
 Exactness: each validation frame gets one fixed noise eps and flow time tau, drawn from
 VALIDATION_SEED and the frame's position in the held-out set, never from the training seed or

@@ -1,4 +1,4 @@
-"""Wrong inputs are refused, not used (issue 17, item 3): labels of another store, an
+"""Wrong inputs are refused, not used: labels of another store, an
 intermediate checkpoint given to evaluation, stored actions outside [-1, 1] or non-finite."""
 
 import argparse

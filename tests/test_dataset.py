@@ -91,7 +91,7 @@ def test_rows_stored_out_of_order_are_sorted_with_their_images(stores, tmp_path)
 
 
 def per_batch_frames(ds: FrameDataset, index: torch.Tensor) -> dict[str, torch.Tensor]:
-    """`FrameDataset.frames` as it was computed batch by batch before the frame table (issue 14):
+    """`FrameDataset.frames` as it was computed batch by batch before the frame table:
     the table must give these batches bit for bit, so training results do not change."""
     d = ds.data
     episode = d.episode[index]

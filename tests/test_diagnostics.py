@@ -1,4 +1,4 @@
-"""The diagnostic backbone variants (issue 13): pi0.5 with one design choice undone, and pi0 whose
+"""The diagnostic backbone variants: pi0.5 with one design choice undone, and pi0 whose
 context carries the simulator's object state, trained and run end to end on tiny stores."""
 
 import numpy as np

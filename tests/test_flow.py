@@ -1,4 +1,4 @@
-"""Flow matching (DESIGN.md §6): x^tau = tau eps + (1 - tau) a, u* = eps - a, Euler from tau = 1."""
+"""Flow matching (docs/design.md §6): x^tau = tau eps + (1 - tau) a, u* = eps - a, Euler from tau = 1."""
 
 import math
 

@@ -280,7 +280,7 @@ def test_new_heads_get_their_own_learning_rate(world):
 
 
 def test_cache_rows_are_those_of_plain_indexing():
-    """ContextCache gathers with index_select (issue 14): the rows, repeats included, are bitwise
+    """ContextCache gathers with index_select: the rows, repeats included, are bitwise
     those of context[index]."""
     g = torch.Generator().manual_seed(0)
     cache = ContextCache(torch.randn(50, 6, 8, generator=g), torch.rand(50, 6, generator=g) > 0.3)

@@ -1,4 +1,4 @@
-"""`pamae label`: the paper's rule-based coarse phase labels (Sec. III-C, DESIGN.md §5).
+"""`pamae label`: the paper's rule-based coarse phase labels (Sec. III-C, docs/design.md §5).
 
     dg_t = g_t - g_{t-1},  v_t = ||p_t - p_{t-1}||
     t_c = min{t : dg_t < -delta_g}                       contact onset (gripper closes)

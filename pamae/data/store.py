@@ -45,7 +45,7 @@ DATA_FILE = Path(DATA_PATH.format(chunk_index=0, file_index=0))
 INFO_FILE = Path("meta/info.json")
 TASKS_FILE = Path("meta/tasks.parquet")
 EPISODES_FILE = Path("meta/episodes/chunk-000/file-000.parquet")
-LEGACY_EPISODES_FILE = Path("meta/episodes.parquet")  # stores written before issue 15
+LEGACY_EPISODES_FILE = Path("meta/episodes.parquet")  # stores of the older episodes layout
 STATS_FILE = Path("meta/stats.json")
 # lerobot's defaults (limits for appending; we always write a single file of each kind)
 CHUNKS_SIZE = 1000

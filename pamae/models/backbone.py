@@ -1,4 +1,4 @@
-"""The "VLM" backbone f_enc(o_t, l, s_t) -> context h_t (DESIGN.md §7).
+"""The "VLM" backbone f_enc(o_t, l, s_t) -> context h_t (docs/design.md §7).
 
 Per-camera CNN -> image patch tokens, word tokens of the instruction, and (pi05 only) the
 robot state discretized into 256 bins, one token per state dimension, all in one prefix that

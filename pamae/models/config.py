@@ -4,7 +4,7 @@ backbone variant name means.
 `ModelConfig` = sizes (scales.<S>.model + model_common); a scale changes sizes only. A method
 (backbone, kind and that kind's hyper-parameters) is `pamae.models.methods.MethodConfig`.
 
-`VARIANTS`: pi0 and pi0.5 differ in three design choices at once (DESIGN.md §7); a `Variant`
+`VARIANTS`: pi0 and pi0.5 differ in three design choices at once (docs/design.md §7); a `Variant`
 names each, so a diagnostic variant can change one of them (or add privileged scene state) and
 measure what it is worth. pi0 and pi05 build exactly the modules they always did.
 """
@@ -39,7 +39,7 @@ class Variant:
 VARIANTS: dict[str, Variant] = {
     "pi0": Variant("expert", "fused", "zscore", "zscore"),
     "pi05": Variant("tokens", "adarms", "quantile", "quantile"),
-    # diagnostics (issue 13; config.yaml `diagnostics:`): pi0.5 with one of its choices undone
+    # diagnostics (docs/diagnostics.md; config.yaml `diagnostics:`): pi0.5 with one of its choices undone
     "pi05_zscore_actions": Variant("tokens", "adarms", "quantile", "zscore"),
     "pi05_state_expert": Variant("expert", "adarms", "quantile", "quantile"),
     "pi05_fused_time": Variant("tokens", "fused", "quantile", "quantile"),

@@ -1,7 +1,7 @@
 """Dense flow-matching action expert v_theta(z^tau, h_t), in the pi0 and pi05 variants.
 
 A transformer over the H noisy action tokens (pi0: plus one continuous state token) with
-self-attention and cross-attention to the backbone context h_t (DESIGN.md §7).
+self-attention and cross-attention to the backbone context h_t (docs/design.md §7).
 
     pi0:  token_h = MLP([W_a z_h, emb(tau)])            (time fused per token by an MLP)
     pi05: token_h = W_a z_h;  c = MLP(emb(tau)) drives adaRMSNorm in every block (zero-init)

@@ -1,4 +1,4 @@
-"""Flow matching for action chunks (paper Sec. III-A, DESIGN.md §6).
+"""Flow matching for action chunks (paper Sec. III-A, docs/design.md §6).
 
 The paper writes z^tau = tau * a + (1 - tau) * eps with target u* = eps - a and integrates
 from tau = 0; those signs disagree (that path's velocity is a - eps). We use openpi's

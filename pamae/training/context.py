@@ -1,4 +1,4 @@
-"""Backbone context h_t per frame, computed live or once and cached (DESIGN.md §7).
+"""Backbone context h_t per frame, computed live or once and cached (docs/design.md §8).
 
 The backbone is frozen during fine-tuning, so h_t of a frame never changes: `compute_contexts`
 runs it once over every frame of a dataset and `ContextCache` serves rows by global frame

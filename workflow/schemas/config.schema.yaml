@@ -198,7 +198,7 @@ properties:
     minProperties: 1
     propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
     additionalProperties: {$ref: "#/$defs/method"}
-  # diagnostic methods (issue 13): `pamae train/eval --method NAME` finds them, the workflow's
+  # diagnostic methods (docs/diagnostics.md): `pamae train/eval --method NAME` finds them, the workflow's
   # tables and `all` never include them
   diagnostics:
     type: object

@@ -1,4 +1,4 @@
-"""What a method kind is: the one interface the rest of the code talks to (DESIGN.md §7-8).
+"""What a method kind is: the one interface the rest of the code talks to (docs/design.md §7-8).
 
 A kind (dense, labeled, progress, pamae: one module each, registered in `methods/__init__.py`)
 owns everything that makes its methods differ:

@@ -11,7 +11,7 @@
 Losses (one function each): L_phase = CE(p^phase, y), L_route = KL(pi || p^(y)),
 L_smooth = ||pi_t - pi_{t-1}||^2 over adjacent frames, L_lb = KL(mean_batch pi || u);
 L_fm lives in flow.py. Phase priors p^(y): one primary expert per phase, prior_primary (0.6)
-on expert 2y, prior_secondary (0.3) on 2y + 1, the other M - 2 share the rest (DESIGN.md §7;
+on expert 2y, prior_secondary (0.3) on 2y + 1, the other M - 2 share the rest (docs/design.md §7;
 equal mass on the pair made the dominant expert a coin flip between 2y and 2y + 1).
 phi reaches r already standardized with the training-set mean and std (VLA.condition).
 
