@@ -1,6 +1,8 @@
 # Two commands do it all on a fresh machine:
 #   make reproduce   set up, then run the main workflow at the default scale
-#   make test        set up, then lint and run the test suite (what CI runs)
+#   make check       set up, then lint and run every test (what CI runs)
+# Between edits:
+#   make test        set up, then lint and run the fast tier (tests not marked slow or e2e)
 VENV ?= .venv
 PYTHON ?= python3
 CORES ?= 2
@@ -8,7 +10,7 @@ BIN := $(abspath $(VENV))/bin
 export PATH := $(BIN):$(PATH)
 export MUJOCO_GL ?= egl
 
-.PHONY: setup reproduce test lint clean-smoke
+.PHONY: setup reproduce test check lint clean-smoke
 
 setup: $(VENV)/.installed
 
@@ -28,5 +30,9 @@ lint: setup
 	$(BIN)/ruff format --check .
 	$(BIN)/snakemake --lint
 
+# the tiers: the markers are given in tests/conftest.py (docs/design.md §13)
 test: lint
+	$(BIN)/python -m pytest -m "not slow and not e2e"
+
+check: lint
 	$(BIN)/python -m pytest

@@ -10,7 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
-from _policy_data import make_stores, run_train, tiny_config
+from _policy_data import run_train, tiny_config
 
 from pamae.data.dataset import DemoData, store_fingerprint
 from pamae.data.labels import FINGERPRINT_KEY, demos_fingerprint, write_labels
@@ -19,11 +19,6 @@ from pamae.models.checkpoint import CheckpointError, check_finished, load_checkp
 from pamae.models.policy import load_policy
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def stores(tmp_path_factory):
-    return make_stores(tmp_path_factory.mktemp("stores"), count=2, image_size=16)
 
 
 def rewritten(store_dir, out, edit=None, **info):

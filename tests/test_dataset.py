@@ -6,7 +6,6 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _policy_data import make_stores
 from PIL import Image
 
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
@@ -16,11 +15,6 @@ from pamae.data.tokenizer import WordTokenizer
 from pamae.features import episode_phi
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def stores(tmp_path_factory):
-    return make_stores(tmp_path_factory.mktemp("stores"), count=2, image_size=16)
 
 
 def test_frames_chunks_and_phi(stores):
