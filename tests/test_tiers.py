@@ -5,7 +5,6 @@ import ast
 from pathlib import Path
 
 import conftest
-import pytest
 
 TESTS = Path(__file__).parent
 
@@ -25,17 +24,24 @@ def defined_tests(path: Path) -> set[str]:
     return names
 
 
-@pytest.mark.parametrize("name", sorted(conftest.E2E_FILES | conftest.SLOW_FILES))
-def test_listed_files_exist(name):
-    assert (TESTS / name).is_file(), f"tests/conftest.py lists {name}, which does not exist"
+def test_listed_files_exist():
+    missing = sorted(
+        name for name in conftest.E2E_FILES | conftest.SLOW_FILES if not (TESTS / name).is_file()
+    )
+    assert not missing, f"tests/conftest.py lists files that do not exist: {missing}"
 
 
-@pytest.mark.parametrize("key", sorted(conftest.SLOW_TESTS))
-def test_listed_tests_exist_and_are_not_listed_twice(key):
-    file, name = key.split("::", 1)
-    assert (TESTS / file).is_file(), f"tests/conftest.py lists {key}: no file {file}"
-    assert name in defined_tests(TESTS / file), f"tests/conftest.py lists {key}: {file} has no test {name}"
-    assert file not in conftest.SLOW_FILES | conftest.E2E_FILES, f"{key}: its whole file is listed already"
+def test_listed_tests_exist_and_are_not_listed_twice():
+    problems = []
+    for key in sorted(conftest.SLOW_TESTS):
+        file, name = key.split("::", 1)
+        if not (TESTS / file).is_file():
+            problems.append(f"{key}: no file {file}")
+        elif name not in defined_tests(TESTS / file):
+            problems.append(f"{key}: {file} has no test {name}")
+        elif file in conftest.SLOW_FILES | conftest.E2E_FILES:
+            problems.append(f"{key}: its whole file is listed already")
+    assert not problems, "tests/conftest.py's SLOW_TESTS: " + "; ".join(problems)
 
 
 def test_tier_key_drops_the_directory_and_the_parameters():
