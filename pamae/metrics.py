@@ -296,7 +296,7 @@ def normalized_mutual_information(dominant: Sequence[int], phases: Sequence[int]
 
 
 def primary_expert(phase: int) -> int:
-    """The expert a phase's prior p^(y) puts its largest mass on: 2y."""
+    """The expert a phase's prior p^(y) puts its largest mass on: 2y (docs/design.md §7)."""
     return 2 * int(phase)
 
 

@@ -6,7 +6,6 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _policy_data import make_stores
 from PIL import Image
 
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
@@ -16,11 +15,6 @@ from pamae.data.tokenizer import WordTokenizer
 from pamae.features import episode_phi
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def stores(tmp_path_factory):
-    return make_stores(tmp_path_factory.mktemp("stores"), count=2, image_size=16)
 
 
 def test_frames_chunks_and_phi(stores):
@@ -91,7 +85,7 @@ def test_rows_stored_out_of_order_are_sorted_with_their_images(stores, tmp_path)
 
 
 def per_batch_frames(ds: FrameDataset, index: torch.Tensor) -> dict[str, torch.Tensor]:
-    """`FrameDataset.frames` as it was computed batch by batch before the frame table (issue 14):
+    """`FrameDataset.frames` as it was computed batch by batch before the frame table:
     the table must give these batches bit for bit, so training results do not change."""
     d = ds.data
     episode = d.episode[index]

@@ -1,4 +1,4 @@
-"""Backbone context h_t per frame, computed live or once and cached (DESIGN.md §7).
+"""Backbone context h_t per frame, computed live or once and cached (docs/design.md §8).
 
 In the reported protocol the backbone trains during fine-tuning, so h_t is computed per batch
 with gradients (`LiveContext(..., grad=True)`). A frozen backbone (a diagnostic) gives every
