@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import argparse
 import copy
+import math
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -21,6 +22,7 @@ from typing import Any
 import yaml
 
 from pamae.controls import is_control, trained_methods
+from pamae.features import NUM_PHASES
 
 
 def _import_jsonschema() -> ModuleType:
@@ -82,8 +84,9 @@ def validate_config(config: dict, source: str = "config") -> None:
     schema = yaml.safe_load(SCHEMA_FILE.read_text())
     validator = DefaultsValidator(schema)
     errors = sorted(validator.iter_errors(config), key=lambda e: list(map(str, e.absolute_path)))
-    if errors:
-        lines = [f"{source}: {_key_path(e)}: {e.message}" for e in errors]
+    lines = [f"{source}: {_key_path(e)}: {e.message}" for e in errors]
+    lines += [f"{source}: {key}: {value} is not a finite number" for key, value in non_finite(config)]
+    if lines:
         raise ConfigError("invalid configuration\n  " + "\n  ".join(lines))
     if config["scale"] not in config["scales"]:
         defined = ", ".join(config["scales"])
@@ -105,6 +108,22 @@ def validate_config(config: dict, source: str = "config") -> None:
             )
     for scale in config["scales"]:
         check_seed_ranges(config, scale, source)
+    problems = cross_field_problems(config)
+    if problems:
+        raise ConfigError("invalid configuration\n  " + "\n  ".join(f"{source}: {p}" for p in problems))
+
+
+def non_finite(node: Any, path: str = "") -> Iterator[tuple[str, float]]:
+    """(dotted key, value) of every NaN or infinite number in the config. JSON Schema's bounds
+    compare false against NaN, so `lr: .nan` would pass them; no setting means anything infinite."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from non_finite(value, f"{path}.{key}" if path else str(key))
+    elif isinstance(node, list):
+        for index, value in enumerate(node):
+            yield from non_finite(value, f"{path}.{index}")
+    elif isinstance(node, float) and not math.isfinite(node):
+        yield path, node
 
 
 def seed_ranges(config: dict, scale: str) -> dict[str, range]:
@@ -137,6 +156,92 @@ def check_seed_ranges(config: dict, scale: str, source: str) -> None:
                     f"{source}: {name_a} (env seeds {a.start}..{a.stop - 1}) and {name_b} "
                     f"(env seeds {b.start}..{b.stop - 1}) overlap; their seeds must be disjoint"
                 )
+
+
+# ----- rules across settings (JSON Schema checks one value at a time) -----------------------
+
+
+def cross_field_problems(config: dict) -> list[str]:
+    """What no run of this config could do, each as "key: why", for every scale and method
+    (not only the selected ones: a mistake is found before any job of any scale starts)."""
+    problems = []
+    if config["published_scale"] not in config["scales"]:
+        problems.append(
+            f"published_scale: {config['published_scale']!r} is not a scale of `scales:`"
+            f" ({', '.join(config['scales'])}); no run would write the published reports/"
+        )
+    for scale, settings in config["scales"].items():
+        problems += _scale_problems(config, f"scales.{scale}", settings)
+    methods = {f"methods.{name}": entry for name, entry in config["methods"].items()}
+    for name, entry in config.get("diagnostics", {}).get("methods", {}).items():
+        methods[f"diagnostics.methods.{name}"] = entry
+    for where, entry in methods.items():
+        if entry["kind"] == "pamae":
+            problems += _pamae_problems(where, entry)
+    return problems
+
+
+def _scale_problems(config: dict, where: str, settings: dict) -> list[str]:
+    problems = []
+    model, train, data = settings["model"], settings["train"], settings["data"]
+    for key in ("width", "expert_width"):
+        if model[key] % model["heads"]:
+            problems.append(
+                f"{where}.model.{key}: {model[key]} is not divisible by {where}.model.heads ="
+                f" {model['heads']} (attention splits the width between the heads)"
+            )
+    for stage in ("pretrain", "finetune"):
+        batch = train[stage]["batch_size"]
+        if batch % train["processes"]:
+            problems.append(
+                f"{where}.train.{stage}.batch_size: {batch} does not split evenly between "
+                f"{where}.train.processes = {train['processes']} processes (each takes an equal share)"
+            )
+    if train["validation_episodes"] >= data["demos_per_task"]:
+        problems.append(
+            f"{where}.train.validation_episodes: {train['validation_episodes']} held out of "
+            f"{where}.data.demos_per_task = {data['demos_per_task']} leaves no episode to train on"
+        )
+    horizon = config["model_common"]["horizon"]
+    if settings["eval"]["execute"] > horizon:
+        problems.append(
+            f"{where}.eval.execute: {settings['eval']['execute']} actions executed per chunk, but a chunk"
+            f" holds model_common.horizon = {horizon}"
+        )
+    return problems
+
+
+def _pamae_problems(where: str, entry: dict) -> list[str]:
+    """top-k within the experts, and phase priors p^(y) that make expert m y the unique argmax of
+    row y: a primary and a secondary expert per phase, 0 < secondary < primary,
+    primary + secondary < 1, and the other experts' equal share below primary."""
+    experts, top_k = entry["experts"], entry["top_k"]
+    primary, secondary = entry["prior_primary"], entry["prior_secondary"]
+    problems = []
+    if top_k > experts:
+        problems.append(f"{where}.top_k: {top_k} is more than {where}.experts = {experts}")
+    if experts < 2 * NUM_PHASES:
+        problems.append(
+            f"{where}.experts: {experts}; the phase priors need at least {2 * NUM_PHASES}"
+            f" (a primary and a secondary expert for each of the {NUM_PHASES} phases)"
+        )
+        return problems
+    rest = (1.0 - primary - secondary) / (experts - 2)
+    if not secondary < primary:
+        problems.append(
+            f"{where}.prior_secondary: {secondary} is not below {where}.prior_primary = {primary}"
+        )
+    elif not primary + secondary < 1.0:
+        problems.append(
+            f"{where}.prior_primary + prior_secondary: {primary} + {secondary} is not below 1"
+            " (the other experts need a share of the prior)"
+        )
+    elif not rest < primary:
+        problems.append(
+            f"{where}.prior_primary: {primary} is not above the other {experts - 2} experts' share"
+            f" {rest:.4g} each, so the phase's primary expert is not its prior's argmax"
+        )
+    return problems
 
 
 def load_config(path: str | Path = DEFAULT_CONFIG, scale: str | None = None) -> dict:
@@ -233,8 +338,195 @@ def step_config(args: argparse.Namespace, settings: Mapping[str, Setting] | None
     """The validated config of --config/--scale, and each of `settings` by its attribute name:
     the flag's value where one was given, else the config's."""
     config = load_config(args.config, args.scale)
-    values = {}
+    values, given = {}, {}
     for flag, setting in (settings or {}).items():
-        given = getattr(args, dest(flag))
-        values[dest(flag)] = lookup(config, setting, args.config) if given is None else given
+        value = getattr(args, dest(flag))
+        if value is not None:
+            given[flag] = (setting, value)
+        values[dest(flag)] = lookup(config, setting, args.config) if value is None else value
+    check_flags(config, given, args.config)
     return config, values
+
+
+def check_flags(config: dict, given: Mapping[str, tuple[Setting, Any]], source: str | Path) -> None:
+    """A flag's value must pass every rule its setting's config value must pass: the schema's
+    type and range, finiteness, and the rules across settings (seed ranges, top_k, ...), checked
+    on the config with every given flag's value in place. ConfigError names the flag."""
+    if not given:
+        return
+    merged, flag_of = copy.deepcopy(config), {}
+    for flag, (setting, value) in given.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{flag} must be a finite number, got {value}")
+        key = setting.path(config["scale"])
+        flag_of[key] = flag
+        *parents, last = key.split(".")
+        node = merged
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[last] = value
+    validator = DefaultsValidator(yaml.safe_load(SCHEMA_FILE.read_text()))
+    for error in validator.iter_errors(merged):
+        key = _key_path(error)
+        if key in flag_of:
+            raise ConfigError(
+                f"{flag_of[key]} must be {_expected(error)}, got {error.instance!r} (the range of {key})"
+            )
+    flags = " ".join(f"{flag} {value}" for flag, (_, value) in given.items())
+    try:
+        validate_config(merged, source=str(source))
+    except ConfigError as err:
+        raise ConfigError(f"{flags}: {err}") from None
+
+
+def _expected(error: jsonschema.ValidationError) -> str:
+    """What a schema keyword asks of a value, in words: "positive", "<= 1", ..."""
+    bound = error.validator_value
+    words = {
+        "minimum": "positive" if bound == 1 and error.schema.get("type") == "integer" else f">= {bound}",
+        "exclusiveMinimum": "positive" if bound == 0 else f"> {bound}",
+        "maximum": f"<= {bound}",
+        "exclusiveMaximum": f"< {bound}",
+        "type": f"of type {bound}",
+        "enum": f"one of {bound}",
+    }
+    return words.get(error.validator, f"valid ({error.message})")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type of a seed: an integer >= 0, the range the schema gives `seed`."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (the range of seeds in config.yaml), got {value}")
+    return value
+
+
+def check_trial_seeds(config: dict, seed: int, trials: int, eval_seed_start: int) -> range:
+    """The env seeds of training seed `seed`'s trials; ConfigError where they meet a demo split's
+    (a trial state that is also a demo would measure memorization, not the policy)."""
+    trial_seeds = range(eval_seed_start + seed * trials, eval_seed_start + (seed + 1) * trials)
+    for name, demos in seed_ranges(config, config["scale"]).items():
+        if name != "eval_seed_start" and trial_seeds.start < demos.stop and demos.start < trial_seeds.stop:
+            raise ConfigError(
+                f"--seed {seed}: its trials' env seeds {trial_seeds.start}..{trial_seeds.stop - 1} overlap"
+                f" {name}'s demo seeds {demos.start}..{demos.stop - 1}"
+            )
+    return trial_seeds
+
+
+# ----- paths given on the command line -----------------------------------------------------
+
+
+def existing_file(path: Path, flag: str) -> Path:
+    """`path`, which must be an existing file; the error says what it is instead."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder; expected a file")
+    if not path.is_file():
+        raise FileNotFoundError(f"{flag} {path} does not exist")
+    return path
+
+
+def existing_dir(path: Path, flag: str) -> Path:
+    """`path`, which must be an existing folder; the error says what it is instead."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: is a file; expected a folder")
+    if not path.is_dir():
+        raise FileNotFoundError(f"{flag} {path} does not exist")
+    return path
+
+
+def output_file(path: Path, flag: str) -> Path:
+    """`path`, a file to write: it may not exist yet, but where it does it must be a file."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder; expected a file to write")
+    return path
+
+
+# ----- the settings each workflow job reads -------------------------------------------------
+
+_TRAINING = (
+    "model_common",
+    "scale.model",
+    "scale.train.weight_decay",
+    "scale.train.grad_clip",
+    "scale.train.checkpoint_every",
+    "scale.train.log_every",
+)
+_TRIAL = (  # what a rollout reads (evaluation, and the videos that replay its trials)
+    "scale.eval.execute",
+    "scale.eval.max_steps",
+    "scale.data.randomization",
+    "phase_labels",
+    "methods.{method}.of",
+    "methods.{method}.action_noise",
+)
+
+# The config keys the job of each workflow rule reads, as dotted paths: `scale.` is the selected
+# scale's block, `{split}` the demo split's block (scale.data or scale.data.pretrain), `{method}`
+# the job's method and `*` every key of a mapping. The one list of what a job depends on: the
+# rules' params are built from it (settings_for), so a changed setting reruns exactly the jobs
+# that read it. Where order matters (the report's tables) a mapping is kept as ordered pairs.
+STEP_READS: dict[str, tuple[str, ...]] = {
+    "collect": (
+        "{split}.demos_per_task",
+        "{split}.demo_seed_start",
+        "{split}.randomization",
+        "scale.data.max_attempts_factor",
+    ),
+    "render": ("scale.data.image_size",),
+    "label": ("phase_labels",),
+    "data_summary": (),
+    "contact_sheet": (),
+    # validation_episodes only where pretraining reads the fine-tuning demos (settings_for)
+    "pretrain": ("seed", *_TRAINING, "scale.train.pretrain", "scale.train.validation_episodes"),
+    "finetune": ("methods.{method}", *_TRAINING, "scale.train.finetune", "scale.train.validation_episodes"),
+    "evaluate": (*_TRIAL, "scale.eval.trials", "scale.eval.batch", "eval_seed_start"),
+    "method_summary": (),
+    "report": ("report.table1", "report.table2", "methods.*.kind"),
+    # the modules each trained method builds: sizes, backbone, kind and the PAMAE experts
+    "params_table": (
+        "model_common",
+        "scale.model",
+        *(f"methods.*.{key}" for key in ("backbone", "kind", "experts", "top_k", "param_ratio")),
+    ),
+    "figures": ("methods.*.kind",),
+    "validation_report": (),
+    "video": (*_TRIAL, "videos.size", "videos.fps"),
+}
+_ORDERED = ("report.table1", "report.table2", "methods.*.kind")
+_SPLIT_BLOCKS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}
+
+
+def settings_for(
+    step: str, config: dict, scale: str, method: str | None = None, split: str | None = None
+) -> dict[str, Any]:
+    """The values of the settings `step` reads (STEP_READS), by their key in config.yaml
+    (e.g. scales.smoke.train.pretrain); None for a key the config leaves out."""
+    keys = list(STEP_READS[step])
+    if step == "pretrain" and config["scales"][scale]["data"].get("pretrain"):
+        # pretraining on its own split holds nothing out (the workflow passes --holdout-episodes 0)
+        keys.remove("scale.train.validation_episodes")
+    values = {}
+    for template in keys:
+        key = template.format(split=_SPLIT_BLOCKS.get(split or "demos"), method=method)
+        key = f"scales.{scale}.{key.removeprefix('scale.')}" if key.startswith("scale.") else key
+        value = _read(config, key.split("."))
+        values[key] = list(value.items()) if template in _ORDERED and isinstance(value, dict) else value
+    return values
+
+
+def _read(node: Any, parts: list[str]) -> Any:
+    """The value at the dotted `parts` (None where absent); `*` maps every key of a mapping."""
+    for index, part in enumerate(parts):
+        if not isinstance(node, dict):
+            return None
+        if part == "*":
+            return {key: _read(value, parts[index + 1 :]) for key, value in node.items()}
+        node = node.get(part)
+    return node

@@ -138,7 +138,8 @@ $defs:
       top_k: {type: integer, minimum: 1}
       param_ratio: {type: number, exclusiveMinimum: 1}
       upcycle_noise: {$ref: "#/$defs/weight"}
-      # prior_primary + prior_secondary < 1 (JSON Schema cannot add): MethodConfig checks it
+      # prior_primary + prior_secondary < 1 and top_k <= experts (JSON Schema cannot compare two
+      # keys): pamae.config.cross_field_problems checks them, with the other rules across keys
       prior_primary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       prior_secondary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       lambda_b1: {$ref: "#/$defs/weight"}
@@ -177,7 +178,7 @@ properties:
     additionalProperties: false
     required: [delta_g, delta_v, delta_c]
     properties:
-      delta_g: {type: number, exclusiveMinimum: 0}
+      delta_g: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}  # a drop of g_t in [0, 1]
       delta_v: {type: number, exclusiveMinimum: 0}
       delta_c: {type: number, exclusiveMinimum: 0, maximum: 1}
   scales:
