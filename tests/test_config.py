@@ -253,3 +253,95 @@ def test_the_config_module_loads_jsonschema_without_the_slow_iri_checker():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "ok"
+
+
+# ----- the settings each workflow job reads ---------------------------------------------------
+
+
+def test_pretraining_reads_no_finetuning_setting(config):
+    """The issue's probe: the pretrain rule's params held the whole train block, so changing
+    scales.smoke.train.finetune.lr reran pretraining."""
+    from pamae.config import settings_for
+
+    loaded = load_config(DEFAULT_CONFIG, "smoke")
+    before = settings_for("pretrain", loaded, "smoke")
+    assert not [key for key in before if "finetune" in key or key.startswith("methods")]
+    changed = copy.deepcopy(loaded)
+    changed["scales"]["smoke"]["train"]["finetune"]["lr"] = 0.5
+    assert settings_for("pretrain", changed, "smoke") == before
+    assert settings_for("finetune", changed, "smoke", method="pi0") != settings_for(
+        "finetune", loaded, "smoke", method="pi0"
+    )
+    # with its own split, pretraining holds nothing out: validation_episodes is not read
+    assert "scales.smoke.train.validation_episodes" not in before
+    del changed["scales"]["smoke"]["data"]["pretrain"]
+    assert "scales.smoke.train.validation_episodes" in settings_for("pretrain", changed, "smoke")
+
+
+def test_settings_for_names_each_key_as_config_yaml_writes_it(config):
+    from pamae.config import settings_for
+
+    loaded = load_config(DEFAULT_CONFIG, "cpu")
+    assert settings_for("collect", loaded, "cpu", split="pretrain") == {
+        "scales.cpu.data.pretrain.demos_per_task": 60,
+        "scales.cpu.data.pretrain.demo_seed_start": 500000,
+        "scales.cpu.data.pretrain.randomization": 1.0,
+        "scales.cpu.data.max_attempts_factor": 2,
+    }
+    evaluate = settings_for("evaluate", loaded, "cpu", method="pi0_noisy")
+    assert evaluate["methods.pi0_noisy.action_noise"] == 0.05 and evaluate["scales.cpu.eval.trials"] == 50
+    assert settings_for("evaluate", loaded, "cpu", method="pi0")["methods.pi0.action_noise"] is None
+    report = settings_for("report", loaded, "cpu")  # the tables' order is kept
+    assert [name for name, _ in report["report.table2"]] == list(loaded["report"]["table2"])
+    assert dict(report["methods.*.kind"])["pamae_pi0"] == "pamae"
+
+
+@pytest.mark.parametrize(
+    ("step", "module"),
+    [
+        ("render", "pamae.data.render"),
+        ("label", "pamae.data.labels"),
+        ("evaluate", "pamae.eval"),
+        ("video", "pamae.video"),
+    ],
+)
+def test_a_step_reads_every_setting_its_flags_override(step, module):
+    """Each Setting a step's flags override is among the settings its rule's params hold."""
+    import importlib
+
+    from pamae.config import settings_for
+
+    loaded = load_config(DEFAULT_CONFIG, "smoke")
+    module = importlib.import_module(module)
+    settings = getattr(module, "SETTINGS", None) or module.THRESHOLDS
+    read = settings_for(step, loaded, "smoke", method="pi0")
+    for flag, setting in settings.items():
+        key = setting.path("smoke")
+        assert any(key == k or key.startswith(f"{k}.") for k in read), (flag, key)
+
+
+def test_collect_reads_every_setting_of_its_split():
+    from pamae.config import settings_for
+    from pamae.data.collect import MAX_ATTEMPTS_FACTOR, SPLITS, split_settings
+
+    loaded = load_config(DEFAULT_CONFIG, "smoke")
+    for split, block in SPLITS.items():
+        read = settings_for("collect", loaded, "smoke", split=split)
+        keys = {s.path("smoke") for s in split_settings(block).values()} | {MAX_ATTEMPTS_FACTOR.path("smoke")}
+        assert keys == set(read), split
+
+
+def test_every_workflow_rule_has_its_settings():
+    """Every rule of workflow/rules/*.smk but the targets names the step it runs in STEP_READS."""
+    import re
+
+    from pamae.config import REPO_ROOT, STEP_READS
+
+    rules = set()
+    for path in (REPO_ROOT / "workflow" / "rules").glob("*.smk"):
+        rules |= set(re.findall(r"^rule (\w+):", path.read_text(), re.M))
+    assert rules - {"videos"} == set(STEP_READS)
+    for path in (REPO_ROOT / "workflow" / "rules").glob("*.smk"):
+        for rule, body in re.findall(r"^rule (\w+):\n((?:    .*\n|\n)*)", path.read_text(), re.M):
+            if rule != "videos":
+                assert f'reads("{rule}"' in body, rule

@@ -1,7 +1,9 @@
 """The smoke-scale Snakemake DAG end to end, in a temporary working directory.
 
 Every rule runs: collect -> render -> label -> pretrain -> fine-tune -> evaluate -> report,
-figures and notebooks. Then the DAG is asked what a change would rerun.
+figures and notebooks. Then the DAG is asked what a change would rerun, on that run and on a
+"touched" one (every output made empty and recorded as done by `snakemake --touch`: the same
+records a finished run leaves, in seconds).
 """
 
 import os
@@ -219,3 +221,83 @@ def test_new_seed_changes_the_numbers(smoke_run):
     changed = [name for name in before if not before[name].equals(after[name])]
     assert changed, "no report number changed with the seed"
     assert planned_jobs(snakemake(smoke_run, tables, "--dry-run", config=("seed=1",)).stdout) == {}
+
+
+@pytest.fixture(scope="module")
+def touched_run(tmp_path_factory):
+    """A smoke workflow that Snakemake's records call complete: every output of `all` created
+    empty, then `--touch --forceall` (which records each job's params as a run would)."""
+    workdir = tmp_path_factory.mktemp("touched")
+    summary = snakemake(workdir, "all", "--summary")
+    assert summary.returncode == 0, summary.stderr[-2000:]
+    for line in summary.stdout.splitlines()[1:]:
+        path = workdir / line.split("\t")[0]
+        if path.suffix:  # a file output; the outputs without a suffix are directories
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()
+        else:
+            path.mkdir(parents=True, exist_ok=True)
+    touched = snakemake(workdir, "all", "--touch", "--forceall")
+    assert touched.returncode == 0, touched.stderr[-2000:]
+    return workdir
+
+
+def params_changed(dry_run_output: str) -> set[str]:
+    """The rules of the jobs a dry run gives "Params have changed" as their reason (a job whose
+    inputs change too gives that reason instead)."""
+    rules = re.findall(r"^rule (\w+):\n(?:    .*\n)*?    reason: Params have changed", dry_run_output, re.M)
+    return set(rules)
+
+
+AFTER_TRAINING = {"evaluate", "method_summary", "report", "figures", "video"}
+# a change to one stage's settings -> the rules whose params change (those that read it) and
+# every rule that would rerun (those, and the ones after them); the ones before them never do
+STAGE_CHANGES = {
+    "render": (
+        "scales: {smoke: {data: {image_size: 48}}}",
+        {"render"},
+        {"render", "pretrain", "finetune", "validation_report", *AFTER_TRAINING},
+    ),
+    "label": (
+        "phase_labels: {delta_g: 0.03}",
+        {"label"},
+        {"label", "data_summary", "contact_sheet", "finetune", "validation_report", *AFTER_TRAINING},
+    ),
+    "pretrain": (
+        "scales: {smoke: {train: {pretrain: {lr: 2.0e-3}}}}",
+        {"pretrain"},
+        {"pretrain", "finetune", "validation_report", *AFTER_TRAINING},
+    ),
+    "finetune": (
+        "scales: {smoke: {train: {finetune: {lr: 2.0e-3}}}}",
+        {"finetune"},
+        {"finetune", "validation_report", *AFTER_TRAINING},
+    ),
+    # an override puts its method first in `methods:` (Snakemake merges config.yaml into it),
+    # and params.csv lists the methods in that order: params_table reruns, as it should
+    "method": (
+        "methods: {pamae_pi0_no_route: {lambda_smooth: 0.2}}",
+        {"finetune", "params_table"},
+        {"finetune", "validation_report", "evaluate", "method_summary", "report", "figures", "params_table"},
+    ),
+    "evaluate": ("scales: {smoke: {eval: {trials: 2}}}", {"evaluate"}, AFTER_TRAINING),
+    "control": (
+        "methods: {pi0_noisy: {action_noise: 0.1}}",
+        {"evaluate", "params_table"},
+        {"evaluate", "method_summary", "report", "figures", "params_table"},
+    ),
+    "report": ("report: {table1: {pi0: pi-zero}}", {"report"}, {"report", "figures"}),
+    "video": ("videos: {fps: 10}", {"video"}, {"video"}),
+}
+
+
+@pytest.mark.parametrize("stage", list(STAGE_CHANGES))
+def test_a_setting_reruns_only_the_jobs_that_read_it(touched_run, stage):
+    """The issue's probe: a fine-tuning lr reran pretraining, whose params held the train block."""
+    workdir = touched_run
+    text, readers, reruns = STAGE_CHANGES[stage]
+    changed = override(workdir, stage, text + "\n")
+    result = snakemake(workdir, "all", "--dry-run", "--configfile", changed)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert params_changed(result.stdout) == readers
+    assert set(planned_jobs(result.stdout)) - {"all"} == reruns

@@ -1,7 +1,8 @@
 # Shared helpers: config validation, the selected scale, and the package files each job runs.
 # Every job runs `pamae <step> --config {params.config} --scale {params.scale}` and reads its
-# settings from that config; the settings it reads are also params of its rule (unused in the
-# command), so that changing one of them reruns exactly the jobs that read it.
+# settings from that config; the settings it reads are also a param of its rule, `settings`
+# (unused in the command; built by `reads` from pamae.config.STEP_READS), so that changing one
+# of them reruns exactly the jobs that read it.
 import json
 import sys
 
@@ -19,7 +20,7 @@ if (_ENV_BIN / "pamae").is_file():
 from pamae import controls  # noqa: E402
 from pamae.cli import COMMANDS  # noqa: E402
 from pamae.code_inputs import code_inputs  # noqa: E402
-from pamae.config import ConfigError, methods_of_kind, validate_config  # noqa: E402
+from pamae.config import ConfigError, settings_for, validate_config  # noqa: E402
 from pamae.models.config import VARIANTS  # noqa: E402
 
 try:  # also fills in the schema's defaults: every default lives there
@@ -46,8 +47,6 @@ def resources_of(rule_name):
     return {**table.get("default", {}), **table.get(rule_name, {})}
 
 
-# task randomization factor of demos and trials
-RANDOMIZATION = SCALE_CFG["data"]["randomization"]
 REPO = Path(workflow.basedir)
 # used only with --software-deployment-method conda (e.g. on a cluster); local runs use the venv
 CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")
@@ -78,7 +77,6 @@ EVAL_CODE = command_code("eval")
 # every method is evaluated and reported; the positive controls (kind control) are never trained
 METHODS = list(config["methods"])
 TRAINED_METHODS = controls.trained_methods(config)
-PAMAE_METHODS = methods_of_kind(config, "pamae")  # the routing table and the expert-usage figure
 SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
 
@@ -91,15 +89,16 @@ def policy_method(method):
     return controls.policy_method(config, method)
 
 
-def action_noise(method):
-    """Std of the noise on executed arm actions: a control's action_noise, 0 for other methods."""
-    return controls.action_noise(config, method)
-
-
 def as_json(value):
     """A stable string of config blocks (mappings in key order: lists keep an order that matters);
     as a param, changing them reruns the jobs that use them."""
     return json.dumps(value, sort_keys=True)
+
+
+def reads(step, method=None, split=None):
+    """The `settings` param of `step`'s rule: the settings its job reads, and only those
+    (pamae.config.STEP_READS), so a changed setting reruns exactly the jobs that read it."""
+    return as_json(settings_for(step, config, SCALE, method=method, split=split))
 
 
 # The merged configuration (config.yaml + --config overrides, the schema's defaults filled in) that
@@ -128,11 +127,9 @@ def eval_outputs(suffix):
 # Two demo splits: `demos` (fine-tuning and validation; scales.<S>.data) and, when
 # scales.<S>.data.pretrain is set, `pretrain_demos`, a disjoint and broader split that only
 # pretraining reads (the stand-in for pi0's broad pretraining data).
-DEMO_SPLITS = {"demos": SCALE_CFG["data"], "pretrain_demos": SCALE_CFG["data"].get("pretrain")}
-
-
-def split_settings(wildcards):
-    settings = DEMO_SPLITS[wildcards.split]
-    if settings is None:
+def split_name(wildcards):
+    """`pamae collect --split` of a demo folder: demos | pretrain (the latter only where it is set)."""
+    split = wildcards.split.removesuffix("_demos")
+    if split == "pretrain" and not SCALE_CFG["data"].get("pretrain"):
         raise WorkflowError(f"scales.{SCALE}.data.pretrain is not set: there is no pretraining split")
-    return settings
+    return split

@@ -11,12 +11,8 @@ rule collect:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        split=lambda w: w.split.removesuffix("_demos"),  # demos | pretrain
-        # what the job reads: scales.<S>.data or .data.pretrain, and data.max_attempts_factor
-        episodes=lambda w: split_settings(w)["demos_per_task"],
-        seed=lambda w: split_settings(w)["demo_seed_start"],
-        max_attempts=lambda w: int(split_settings(w)["demos_per_task"] * SCALE_CFG["data"]["max_attempts_factor"]),
-        randomization=lambda w: split_settings(w)["randomization"],
+        split=lambda w: split_name(w),  # demos | pretrain
+        settings=lambda w: reads("collect", split=split_name(w)),
     conda:
         CONDA_ENV
     benchmark:
@@ -41,7 +37,7 @@ rule render:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        size=SCALE_CFG["data"]["image_size"],  # what the job reads
+        settings=reads("render"),
     conda:
         CONDA_ENV
     benchmark:
@@ -64,9 +60,7 @@ rule label:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        delta_g=config["phase_labels"]["delta_g"],  # what the job reads
-        delta_v=config["phase_labels"]["delta_v"],
-        delta_c=config["phase_labels"]["delta_c"],
+        settings=reads("label"),
     conda:
         CONDA_ENV
     benchmark:
@@ -90,6 +84,7 @@ rule data_summary:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,  # written into the table
+        settings=reads("data_summary"),
     conda:
         CONDA_ENV
     log:
@@ -111,6 +106,7 @@ rule contact_sheet:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
+        settings=reads("contact_sheet"),
     conda:
         CONDA_ENV
     log:

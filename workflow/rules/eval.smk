@@ -13,15 +13,7 @@ rule evaluate:
         config=RESOLVED_CONFIG,
         scale=SCALE,
         device=DEVICE,
-        # what the job reads (pamae eval's SETTINGS and the method's action noise)
-        trials=SCALE_CFG["eval"]["trials"],
-        execute=SCALE_CFG["eval"]["execute"],
-        max_steps=SCALE_CFG["eval"]["max_steps"],
-        seed_start=config["eval_seed_start"],
-        randomization=RANDOMIZATION,
-        labels=config["phase_labels"],
-        action_noise=lambda w: action_noise(w.method),
-        batch=SCALE_CFG["eval"]["batch"],
+        settings=lambda w: reads("evaluate", method=w.method),  # pamae eval's SETTINGS, the action noise
     benchmark:
         f"{RESULTS}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
@@ -47,6 +39,7 @@ rule method_summary:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
+        settings=reads("method_summary"),
     log:
         f"{RESULTS}/logs/method_summary/{{method}}.log",
     conda:

@@ -23,9 +23,7 @@ rule report:
         scale=SCALE,  # the headings
         paper=lambda w, input: Path(input.paper[0]).parent,
         out_dir=lambda w, output: Path(output.table1).parent,
-        # what the job reads: the tables' methods and labels in order, the PAMAE variants
-        layout=as_json([list(config["report"]["table1"].items()), list(config["report"]["table2"].items())]),
-        pamae=PAMAE_METHODS,
+        settings=reads("report"),  # the tables' methods and labels in order, the PAMAE variants
     log:
         f"{RESULTS}/logs/report.log",
     conda:
@@ -45,7 +43,7 @@ rule params_table:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        settings=as_json([SCALE_CFG["model"], config["model_common"], config["methods"]]),
+        settings=reads("params_table"),
     log:
         f"{RESULTS}/logs/params.log",
     conda:
@@ -71,7 +69,7 @@ rule figures:
         scale=SCALE,
         losses=lambda w, input: [f"{run}/losses.csv" for run in input.losses],
         out_dir=lambda w, output: Path(output.success).parent,
-        pamae=PAMAE_METHODS,  # what the job reads: the expert-usage figure's rows
+        settings=reads("figures"),  # the expert-usage figure's rows: the PAMAE variants
     log:
         f"{RESULTS}/logs/figures.log",
     conda:

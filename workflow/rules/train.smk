@@ -30,7 +30,7 @@ rule pretrain:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        settings=as_json([SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]),
+        settings=reads("pretrain"),
         seed=config["seed"],
         holdout=PRETRAIN_HOLDOUT,
         command=TRAIN_COMMAND,
@@ -63,9 +63,7 @@ rule finetune:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        settings=lambda w: as_json(
-            [config["methods"][w.method], SCALE_CFG["model"], SCALE_CFG["train"], config["model_common"]]
-        ),
+        settings=lambda w: reads("finetune", method=w.method),
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/finetune/{w.method}/seed{w.seed}",

@@ -12,6 +12,7 @@ rule validation_report:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
+        settings=reads("validation_report"),
     log:
         f"{RESULTS}/logs/validation_report.log",
     conda:

@@ -1,7 +1,7 @@
 # Rollout videos: per method of `videos.methods` and task, the first successful and the first
 # failed evaluation trial by trial seed over the evaluated seeds, replayed exactly as `pamae eval`
 # ran them (same checkpoint, trial seed, E, time limit, randomization and action noise, read from
-# the same config: the evaluate rule's own params). Each job writes one directory: success.mp4 / failure.mp4 where
+# the same config: pamae.config.STEP_READS gives both rules the same trial settings). Each job writes one directory: success.mp4 / failure.mp4 where
 # such a trial exists, a .json beside each (replay_matches) and index.csv (a row per outcome).
 VIDEOS = config["videos"]  # absent from config.yaml, it has no methods: no videos
 # the evaluation outputs of one method and task, every seed; suffix "" or ".routing"
@@ -28,14 +28,8 @@ rule video:
         config=RESOLVED_CONFIG,
         scale=SCALE,
         policies=lambda w, input: [f"{train}/model.pt" for train in input.train],
-        # what the job reads: the trial's settings as the evaluate rule reads them, the video's own
-        execute=rules.evaluate.params.execute,
-        max_steps=rules.evaluate.params.max_steps,
-        randomization=rules.evaluate.params.randomization,
-        labels=rules.evaluate.params.labels,
-        action_noise=rules.evaluate.params.action_noise,
-        size=VIDEOS["size"],
-        fps=VIDEOS["fps"],
+        # the trial's settings as the evaluate rule reads them, and the video's own
+        settings=lambda w: reads("video", method=w.method),
     benchmark:
         f"{RESULTS}/benchmarks/video/{{method}}/{{task}}.tsv"
     log:
