@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import os
 import traceback
 from collections.abc import Callable, Iterator
@@ -54,7 +55,16 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae import controls  # noqa: E402
 from pamae.atomic import atomic_file  # noqa: E402
-from pamae.config import RANDOMIZATION, Setting, add_config_arguments, step_config  # noqa: E402
+from pamae.config import (  # noqa: E402
+    RANDOMIZATION,
+    Setting,
+    add_config_arguments,
+    check_trial_seeds,
+    existing_file,
+    non_negative_int,
+    output_file,
+    step_config,
+)
 from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
 from pamae.device import add_device_arguments  # noqa: E402
@@ -438,6 +448,30 @@ def method_action_noise(config: dict, method: str) -> float:
     return controls.action_noise(config, method) if method in config["methods"] else 0.0
 
 
+def check_method_name(config: dict, args: argparse.Namespace, checkpoint_method: str, variant: bool) -> None:
+    """The rows are written as --method, so it must name what ran: a method of the config (or
+    its diagnostics) evaluates its own checkpoint (a control: its `of`'s), whatever the noise;
+    a name the config does not define is taken only by a variant (--action-noise, --force-experts)
+    of the checkpoint's method. Otherwise one method's rows would be counted as another's."""
+    methods = {**config.get("diagnostics", {}).get("methods", {}), **config["methods"]}
+    if args.method in methods:
+        own = args.method in config["methods"]
+        expected = controls.policy_method(config, args.method) if own else args.method
+        if expected != checkpoint_method:
+            whose = "" if expected == args.method else f" (a control of {expected})"
+            raise ValueError(
+                f"--method {args.method}: {args.policy} is a {checkpoint_method} checkpoint, but "
+                f"{args.method}{whose} evaluates a {expected} checkpoint; its rows would be written as "
+                f"{args.method}"
+            )
+    elif not variant and args.method != checkpoint_method:
+        raise ValueError(
+            f"--method {args.method}: {args.policy} is a {checkpoint_method} checkpoint, whose rows "
+            f"would be written as {args.method}; only a variant (--action-noise, --force-experts) "
+            "takes a name that is no method of the config"
+        )
+
+
 def add_action_noise_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--action-noise",
@@ -454,7 +488,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", type=Path, required=True, help="checkpoint written by `pamae train`")
     parser.add_argument("--method", required=True, help="method id written into the tables")
     parser.add_argument("--task", required=True, help="task id")
-    parser.add_argument("--seed", type=int, required=True, help="training seed index (selects trial states)")
+    parser.add_argument(
+        "--seed", type=non_negative_int, required=True, help="training seed index (selects trial states)"
+    )
     add_action_noise_argument(parser)
     parser.add_argument(
         "--force-experts",
@@ -477,23 +513,23 @@ def run(args: argparse.Namespace) -> None:
 
     from pamae.models.policy import load_policy
 
+    if args.threads < 1:
+        raise ValueError(f"--threads must be positive, got {args.threads}")
     torch.set_num_threads(args.threads)
     config, settings = step_config(args, SETTINGS)
     noise = method_action_noise(config, args.method) if args.action_noise is None else args.action_noise
-    if not args.policy.is_file():
-        raise FileNotFoundError(f"policy checkpoint {args.policy} does not exist")
-    for out in (args.out, args.routing_out):
+    if not math.isfinite(noise) or noise < 0:
+        raise ValueError(f"--action-noise must be a finite number >= 0, got {noise}")
+    check_trial_seeds(config, args.seed, settings["trials"], settings["eval_seed_start"])
+    existing_file(args.policy, "--policy")
+    for flag, out in (("--out", args.out), ("--routing-out", args.routing_out)):
+        output_file(out, flag)
         if out.exists() and not args.overwrite:
             raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
     policy = load_policy(
         args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
     )
-    if noise == 0 and not args.force_experts and args.method != policy.method.name:
-        raise ValueError(
-            f"--method {args.method}: {args.policy} is a {policy.method.name} checkpoint, whose rows "
-            f"would be written as {args.method}; only a variant (--action-noise, --force-experts) "
-            "takes another name"
-        )
+    check_method_name(config, args, policy.method.name, variant=noise != 0 or bool(args.force_experts))
     episodes, chunks = evaluate(
         policy,
         args.task,

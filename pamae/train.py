@@ -45,7 +45,13 @@ from pathlib import Path
 
 import torch
 
-from pamae.config import add_config_arguments, load_config
+from pamae.config import (
+    add_config_arguments,
+    existing_dir,
+    existing_file,
+    load_config,
+    non_negative_int,
+)
 from pamae.device import add_device_arguments, resolve_device, resolve_precision
 from pamae.distributed import init_world, shutdown
 from pamae.models.config import BACKBONES
@@ -59,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--method", required=True, help="a key of `methods:`, or pi0/pi05 with --stage pretrain"
     )
     parser.add_argument("--stage", choices=("pretrain", "finetune"), default="finetune")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     parser.add_argument("--out", type=Path, required=True, help="run directory to create")
     parser.add_argument("--demos", type=Path, nargs="+", required=True, help="rendered stores, one per task")
     parser.add_argument(
@@ -108,9 +114,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_arguments(parser)
 
 
+def check_paths(args: argparse.Namespace) -> None:
+    """Every path flag names what it should (a store folder, a file), before anything is read or
+    written; the error says what was given instead."""
+    for store in args.demos:
+        existing_dir(store, "--demos")
+    for flag, files in (("--labels", args.labels), ("--env-state", args.env_state), ("--init", [args.init])):
+        for path in files or []:
+            if path is not None:
+                existing_file(path, flag)
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out {args.out}: is a file; expected a run folder")
+    if args.context_cache is not None and args.context_cache.exists() and not args.context_cache.is_dir():
+        raise ValueError(f"--context-cache {args.context_cache}: is a file; expected a folder")
+
+
 def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
     """Config, scale, method and the stage's train settings; errors name the flag or key."""
     config = load_config(args.config, args.scale)
+    check_paths(args)
     scale = config["scale"]
     settings = config["scales"][scale]
     if "model" not in settings or "train" not in settings:
@@ -148,8 +170,9 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
 
 
 def run(args: argparse.Namespace) -> None:
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    if args.threads < 1:
+        raise ValueError(f"--threads must be positive, got {args.threads}")
+    torch.set_num_threads(args.threads)
     config, scale, method, train = resolve(args)
     if args.until is not None and args.until < 1:
         raise ValueError(f"--until must be >= 1, got {args.until}")
