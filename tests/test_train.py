@@ -1,6 +1,8 @@
 """`pamae train`: pretrain / fine-tune runs, checkpoints, resume, context cache, errors."""
 
 import csv
+import errno
+import re
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import yaml
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.data.dataset as dataset_module
+import pamae.train
 import pamae.training.loop as loop
 from pamae.config import load_config
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
@@ -339,6 +342,7 @@ def test_a_work_dir_run_resumes_after_a_kill_and_only_then_fills_out(world, monk
 def test_an_input_error_leaves_no_out_and_overwrite_keeps_inputs_safe(world):
     root = world["root"]
     out = root / "bad_input"
+    (root / "nowhere").mkdir()  # a folder, but no store
     with pytest.raises(Exception, match="store .*nowhere: meta/info.json is missing"):
         run(world["config"], "pretrain", "pi0", out, [root / "nowhere"])
     assert not out.exists()  # so a plain rerun is not told "already exists"
@@ -376,3 +380,56 @@ def test_an_input_error_leaves_no_out_and_overwrite_keeps_inputs_safe(world):
             "--overwrite",
         )
     assert (inside / "model.pt").exists()
+
+
+def disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def torch_writer_failure(*args, **kwargs):  # what torch.save raises on a full disk
+    raise RuntimeError("[enforce fail at inline_container.cc:672] unexpected pos 281152 vs 281040")
+
+
+@pytest.mark.parametrize(
+    ("save", "reported"),
+    [
+        (disk_full, r"\[Errno 28 ENOSPC\] No space left on device"),
+        (torch_writer_failure, r"RuntimeError: \[enforce fail.*\(no errno given\)"),
+    ],
+)
+def test_a_failed_checkpoint_write_is_reported_and_leaves_no_run(world, monkeypatch, save, reported):
+    """The issue's probe: a full disk gave torch's "unexpected pos" and left a folder of config,
+    losses and validation with no checkpoint, which --overwrite and --resume took for a run."""
+    monkeypatch.setattr(torch, "save", save)
+    out = world["root"] / "full"
+    with pytest.raises(OSError, match=f"could not write {out / 'last.pt'}: {reported}") as caught:
+        run(world["config"], "pretrain", "pi0", out, world["demos"])
+    assert re.search(r"; \d+(\.\d)? [KMGT]?B free of .* on the file system of /", str(caught.value))
+    assert f"no checkpoint had been written: {out} was removed" in caught.value.__notes__
+    assert not out.exists()
+    finished = world["root"] / "pre0"  # an --overwrite that fails leaves the old run and no .partial
+    before = {path: path.read_bytes() for path in finished.rglob("*") if path.is_file()}
+    with pytest.raises(OSError, match="could not write"):
+        run(world["config"], "pretrain", "pi0", finished, world["demos"], None, None, "--overwrite")
+    assert {path: path.read_bytes() for path in finished.rglob("*") if path.is_file()} == before
+    assert not (world["root"] / ".pre0.partial").exists()
+
+
+def test_a_nan_learning_rate_stops_and_says_no_checkpoint_exists(world, monkeypatch):
+    """The schema refuses `lr: .nan` (tests/test_bad_inputs.py); set past it, the loss turns NaN
+    at step 1, before any checkpoint. The message said "last.pt (step 0) is untouched"."""
+    resolve = pamae.train.resolve
+
+    def nan_lr(args):
+        config, scale, method, train = resolve(args)
+        return config, scale, method, {**train, "lr": float("nan")}
+
+    monkeypatch.setattr(pamae.train, "resolve", nan_lr)
+    out = world["root"] / "nan_lr"
+    with pytest.raises(
+        FloatingPointError, match="non-finite loss at step 1 .*No checkpoint had been written yet"
+    ) as caught:
+        run(world["config"], "pretrain", "pi0", out, world["demos"])
+    assert "last.pt" not in str(caught.value)
+    assert f"no checkpoint had been written: {out} was removed" in caught.value.__notes__
+    assert not out.exists()

@@ -20,6 +20,7 @@ from pamae.models.config import ACTION_DIM, ModelConfig
 from pamae.models.methods import MethodConfig
 from pamae.models.vla import VLA
 from pamae.training.context import ContextCache
+from pamae.training.failures import UnfinishedRun, write_failure
 from pamae.training.logs import LossLog, ValidationLog
 from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
 from pamae.training.run_dir import (
@@ -100,6 +101,15 @@ def distribute(loss_fn: StageLoss, world: World, device: torch.device) -> torch.
     )
 
 
+def write_checkpoint(path: Path, payload: dict) -> None:
+    """save_checkpoint, a failed write raised as an OSError that names the file, the errno and
+    the free space (torch's writer raises a RuntimeError that says none of them)."""
+    try:
+        save_checkpoint(path, payload)
+    except (OSError, RuntimeError) as err:
+        raise write_failure(path, err) from err
+
+
 def train_run(
     args: argparse.Namespace,
     config: dict,
@@ -109,6 +119,27 @@ def train_run(
     device: torch.device,
     dtype: torch.dtype | None,
     world: World,
+) -> None:
+    """One run of either stage; a run that fails leaves its checkpoint or nothing (failures)."""
+    unfinished = UnfinishedRun()
+    try:
+        _train_run(args, config, scale, method, train, device, dtype, world, unfinished)
+    except BaseException as err:
+        if world.main:
+            unfinished.discard(err)
+        raise
+
+
+def _train_run(
+    args: argparse.Namespace,
+    config: dict,
+    scale: str,
+    method: MethodConfig,
+    train: dict,
+    device: torch.device,
+    dtype: torch.dtype | None,
+    world: World,
+    unfinished: UnfinishedRun,
 ) -> None:
     cfg = ModelConfig.from_config(config, scale)
     init = load_checkpoint(args.init) if args.stage == "finetune" else None
@@ -125,6 +156,7 @@ def train_run(
             )
     work_dir = work_dir_of(args)
     work = work_dir or args.out  # where this run writes; moved to OUT at the end
+    owned = work_dir is not None or not work.exists()  # a folder this run makes (or remakes) itself
     with world.main_first():  # rank 0 prepares OUT (and writes context caches) before the others read
         if world.main:
             resume_from = prepare_out(args) if work_dir is None else prepare_work_dir(args, work, settings)
@@ -132,6 +164,7 @@ def train_run(
             resume_from = resume_point(work) if args.resume or work_dir else None
         if resume_from is not None and resume_from.name == "model.pt":
             return
+        unfinished.start(work, owned and resume_from is None)
         torch.manual_seed(args.seed)
         holdout = int(train["validation_episodes"])  # required by the schema; --holdout-episodes overrides
         try:
@@ -239,9 +272,13 @@ def train_run(
                 log.add(step, lr, loss.item(), terms, weights)
                 log.flush()
             values = ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
-            raise FloatingPointError(
-                f"{work}: non-finite loss at step {step} ({values}); training stopped. "
+            kept = (
                 f"The last good checkpoint, {work / 'last.pt'} (step {last_good}), is untouched."
+                if (work / "last.pt").exists()
+                else "No checkpoint had been written yet."
+            )
+            raise FloatingPointError(
+                f"{work}: non-finite loss at step {step} ({values}); training stopped. {kept}"
             )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -260,7 +297,7 @@ def train_run(
                 final_table = validate(step + 1)
             log.flush()
             val_log.flush()
-            save_checkpoint(work / "last.pt", payload(step + 1))
+            write_checkpoint(work / "last.pt", payload(step + 1))
             last_good = step + 1
     bar.close()
     if not world.main:
@@ -278,6 +315,6 @@ def train_run(
             final_table.to_parquet(tmp, index=False)
     if init is None:
         write_pretrain_cache(setup, work / "context_cache")
-    save_checkpoint(work / "model.pt", final)
+    write_checkpoint(work / "model.pt", final)
     if work_dir is not None:
         finish_work_dir(work, args.out)
