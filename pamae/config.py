@@ -349,9 +349,10 @@ def step_config(args: argparse.Namespace, settings: Mapping[str, Setting] | None
 
 
 def check_flags(config: dict, given: Mapping[str, tuple[Setting, Any]], source: str | Path) -> None:
-    """A flag's value must pass every rule its setting's config value must pass: the schema's
-    type and range, finiteness, and the rules across settings (seed ranges, top_k, ...), checked
-    on the config with every given flag's value in place. ConfigError names the flag."""
+    """A flag's value must pass the rules its setting's config value must pass: the schema's
+    type and range, finiteness, the rules across settings that name its key, and disjoint seed
+    ranges, checked on the config with every given flag's value in place. ConfigError names the
+    flag."""
     if not given:
         return
     merged, flag_of = copy.deepcopy(config), {}
@@ -373,8 +374,14 @@ def check_flags(config: dict, given: Mapping[str, tuple[Setting, Any]], source: 
                 f"{flag_of[key]} must be {_expected(error)}, got {error.instance!r} (the range of {key})"
             )
     flags = " ".join(f"{flag} {value}" for flag, (_, value) in given.items())
+    # the rules across settings that a flag's own key breaks (a step's flag changes that step's
+    # value only: `collect --episodes 1` is no fine-tuning split that validation must leave
+    # episodes in), and the env seeds of the selected scale
+    problems = [p for p in cross_field_problems(merged) if p.partition(":")[0] in flag_of]
+    if problems:
+        raise ConfigError(f"{flags}: " + "; ".join(problems))
     try:
-        validate_config(merged, source=str(source))
+        check_seed_ranges(merged, config["scale"], str(source))
     except ConfigError as err:
         raise ConfigError(f"{flags}: {err}") from None
 

@@ -273,8 +273,8 @@ def no_rollouts(monkeypatch):
         (["--trials", "0"], r"--trials must be positive, got 0 \(the range of scales\.smoke\.eval\.trials\)"),
         (["--randomization", "nan"], "--randomization must be a finite number, got nan"),
         (["--delta-c", "2"], r"--delta-c must be <= 1, got 2\.0 \(the range of phase_labels\.delta_c\)"),
-        (["--execute", "17"], r"--execute 17: .*scales\.smoke\.eval\.execute: 17 .*horizon = 16"),
-        (["--eval-seed-start", "0"], "--eval-seed-start 0: .* overlap"),
+        (["--execute", "17"], r"--execute 17: scales\.smoke\.eval\.execute: 17 .*horizon = 16"),
+        (["--eval-seed-start", "0"], r"--eval-seed-start 0: .*scales\.smoke\.data \(env seeds 0\.\.5\)"),
         (
             ["--eval-seed-start", "400000", "--seed", "100000"],
             "--seed 100000: its trials' env seeds 500000..500000 overlap",
@@ -286,6 +286,19 @@ def no_rollouts(monkeypatch):
 def test_eval_values_are_checked_like_the_config(tmp_path, capsys, no_rollouts, extra, message):
     assert main(eval_argv(tmp_path, *extra)) == 1
     assert re.search(message, capsys.readouterr().err, re.S)
+
+
+def test_a_flag_is_held_to_the_rules_of_its_own_key_only(tmp_path, capsys):
+    """`collect --episodes 1` is a fine collection, though validation_episodes (6 at the cpu
+    scale) could not be held out of a split of 1 demo: a rule of another step's settings."""
+    from pamae.config import Setting, check_flags, load_config
+
+    config = load_config(DEFAULT_CONFIG, "cpu")
+    episodes = Setting("scale.data.demos_per_task", int, "")
+    check_flags(config, {"--episodes": (episodes, 1)}, "config.yaml")
+    validation = Setting("scale.train.validation_episodes", int, "")
+    with pytest.raises(ConfigError, match="--holdout 60: scales.cpu.train.validation_episodes: 60 held out"):
+        check_flags(config, {"--holdout": (validation, 60)}, "config.yaml")
 
 
 def test_train_values_are_checked_like_the_config(tmp_path, capsys):
