@@ -3,8 +3,12 @@
 Every `pamae` step takes `--config FILE --scale NAME` (add_config_arguments) and reads its
 settings from that config (step_config), so each step runs the same way with or without
 Snakemake; a step's flags only override single settings. Validation fills in the schema's
-defaults, the one place a default is written down. Validation errors name the offending key
-path, e.g. `config.yaml: scales.cpu.data.image_size: 'big' is not of type 'integer'`.
+defaults, the one place a default is written down, and refuses what no run could do: what the
+schema forbids, numbers that are not finite, and the rules across settings
+(cross_field_problems); a flag's value passes the same checks (check_flags). Errors name the
+offending key path, e.g. `config.yaml: scales.cpu.data.image_size: 'big' is not of type 'integer'`.
+STEP_READS lists the settings each workflow job reads; its rule's params hold them
+(settings_for). docs/configuration.md says what is refused and how to add a setting.
 """
 
 from __future__ import annotations
@@ -478,7 +482,8 @@ _TRIAL = (  # what a rollout reads (evaluation, and the videos that replay its t
 # scale's block, `{split}` the demo split's block (scale.data or scale.data.pretrain), `{method}`
 # the job's method and `*` every key of a mapping. The one list of what a job depends on: the
 # rules' params are built from it (settings_for), so a changed setting reruns exactly the jobs
-# that read it. Where order matters (the report's tables) a mapping is kept as ordered pairs.
+# that read it. Where order matters (the report's tables; the methods' order, which is that of
+# the routing table's and params.csv's rows) a mapping is kept as ordered pairs.
 STEP_READS: dict[str, tuple[str, ...]] = {
     "collect": (
         "{split}.demos_per_task",
