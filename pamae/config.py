@@ -500,6 +500,8 @@ STEP_READS: dict[str, tuple[str, ...]] = {
     "pretrain": ("seed", *_TRAINING, "scale.train.pretrain", "scale.train.validation_episodes"),
     "finetune": ("methods.{method}", *_TRAINING, "scale.train.finetune", "scale.train.validation_episodes"),
     "evaluate": (*_TRIAL, "scale.eval.trials", "scale.eval.batch", "eval_seed_start"),
+    # Table I's reference rows: the methods' trial states, no policy
+    "reference": ("scale.eval.trials", "scale.eval.max_steps", "eval_seed_start", "scale.data.randomization"),
     "method_summary": (),
     "report": ("report.table1", "report.table2", "report.references", "methods.*.kind"),
     # the modules each trained method builds: sizes, backbone, kind and the PAMAE experts

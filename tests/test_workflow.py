@@ -281,7 +281,12 @@ STAGE_CHANGES = {
         {"finetune", "params_table"},
         {"finetune", "validation_report", "evaluate", "method_summary", "report", "figures", "params_table"},
     ),
-    "evaluate": ("scales: {smoke: {eval: {trials: 2}}}", {"evaluate"}, AFTER_TRAINING),
+    # Table I's reference rows run on the same trial states
+    "evaluate": (
+        "scales: {smoke: {eval: {trials: 2}}}",
+        {"evaluate", "reference"},
+        {*AFTER_TRAINING, "reference"},
+    ),
     "control": (
         "methods: {pi0_noisy: {action_noise: 0.1}}",
         {"evaluate", "params_table"},

@@ -23,11 +23,7 @@ rule reference:
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,
-        # what the job reads (pamae reference's SETTINGS)
-        trials=SCALE_CFG["eval"]["trials"],
-        max_steps=SCALE_CFG["eval"]["max_steps"],
-        seed_start=config["eval_seed_start"],
-        randomization=RANDOMIZATION,
+        settings=reads("reference"),  # what the job reads (pamae reference's SETTINGS)
         demos=lambda w, input: f"--demos {input.demos}" if "demos" in input.keys() else "",
     benchmark:
         f"{RESULTS}/benchmarks/references/{{reference}}/seed{{seed}}/{{task}}.tsv"
