@@ -31,10 +31,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
-from pamae.config import add_config_arguments, step_config
+from pamae.atomic import atomic_files, check_file_outputs, with_step, written_by
+from pamae.config import add_config_arguments, output_file, step_config
 from pamae.eval import SETTINGS as EVAL_SETTINGS
-from pamae.eval import make_eval_envs, write_parquet
+from pamae.eval import make_eval_envs
 from pamae.physics import mj_data, physics_fault, warning_counts
 from pamae.tasks import get_task
 from pamae.tasks.base import PamaeTask
@@ -46,6 +49,9 @@ REFERENCES = ("expert", "replay")
 SETTINGS = {
     flag: EVAL_SETTINGS[flag] for flag in ("--trials", "--max-steps", "--eval-seed-start", "--randomization")
 }
+
+STEP = "reference"  # recorded in the table's Parquet metadata: what --overwrite may replace
+WHAT = "a reference table"
 
 
 @dataclass(frozen=True)
@@ -181,8 +187,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> None:
     _, settings = step_config(args, SETTINGS)
-    if args.out.exists() and not args.overwrite:
-        raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
+    output_file(args.out, "--out")
+    check_file_outputs([args.out], args.overwrite, written_by(STEP), WHAT)  # before any episode
     demo, replayed = {}, None
     if args.reference == "replay":
         if args.demos is None:
@@ -201,6 +207,7 @@ def run(args: argparse.Namespace) -> None:
         max_steps=settings["max_steps"],
         replayed=replayed,
     )
-    write_parquet(episodes, args.out, args.overwrite)
+    with atomic_files([args.out], args.overwrite, written_by(STEP), WHAT) as (tmp,):
+        pq.write_table(with_step(pa.Table.from_pandas(episodes, preserve_index=False), STEP), tmp)
     summary = {"reference": args.reference, "task": args.task, "seed": args.seed, **demo}
     print(json.dumps({**summary, "success_rate": float(episodes["success"].mean())}))

@@ -286,6 +286,7 @@ def test_settings_for_names_each_key_as_config_yaml_writes_it(config):
         "scales.cpu.data.pretrain.demos_per_task": 60,
         "scales.cpu.data.pretrain.demo_seed_start": 500000,
         "scales.cpu.data.pretrain.randomization": 1.0,
+        "scales.cpu.data.pretrain.dart_noise": 0,
         "scales.cpu.data.max_attempts_factor": 2,
     }
     evaluate = settings_for("evaluate", loaded, "cpu", method="pi0_noisy")

@@ -43,6 +43,7 @@ FLOORS: list[tuple[str, ...]] = [
     # evaluation and reports
     (
         "pamae.eval",
+        "pamae.references",
         "pamae.video",
         "pamae.metrics",
         "pamae.claims",

@@ -57,8 +57,11 @@ def test_every_method_kind_fine_tunes_its_backbone(world, method):
 def test_phase_supervision_reaches_the_backbone(world):
     """-P differs from the full model only in lambda_phase = 0: with a frozen backbone the two
     backbones stayed equal; fine-tuned, L_phase's gradient makes them differ."""
-    full = backbone_of(load_checkpoint(world["root"] / "ft_pamae_pi0" / "model.pt")["model"])
-    no_phase = backbone_of(load_checkpoint(world["root"] / "ft_pamae_pi0_no_phase" / "model.pt")["model"])
+    runs = {}
+    for method in ("pamae_pi0", "pamae_pi0_no_phase"):
+        out = world["root"] / f"phase_{method}"
+        runs[method] = backbone_of(finetune(world, method, out)[0])
+    full, no_phase = runs["pamae_pi0"], runs["pamae_pi0_no_phase"]
     assert any(not torch.equal(full[k], no_phase[k]) for k in full)
 
 

@@ -359,7 +359,7 @@ def test_eval_checks_its_outputs_before_the_first_rollout(tmp_path, capsys, no_r
     folder = tmp_path / "folder"
     folder.mkdir()
     assert cli.main(eval_argv(policy, folder, tmp_path / "r.parquet", "--overwrite")) == 1
-    assert f"{folder} is a directory; give the path of a file" in capsys.readouterr().err
+    assert f"{folder}: is a folder; expected a file to write" in capsys.readouterr().err
     assert cli.main(eval_argv(policy, tmp_path / "e.parquet", tmp_path / "e.parquet")) == 1
     assert "are the same file" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile2.txt", "folder", "model.pt"]

@@ -135,8 +135,11 @@ def test_summary_ratio_is_about_one_and_a_half(scale):
     rows = {r["method"]: r for r in summary_rows(config, scale, 64)}
     for name in ("pamae_pi0", "pamae_pi05"):
         assert rows[name]["ratio"] == pytest.approx(1.5, abs=0.03)
-        assert rows[name]["trainable"] == rows[name]["action"]  # backbone frozen
+        assert rows[name]["trainable"] == rows[name]["total"]  # full fine-tuning: the backbone trains
     assert rows["pi0"]["ratio"] == 1.0
+    config["scales"][scale]["train"]["finetune"]["backbone"] = "frozen"  # the diagnostic
+    frozen = {r["method"]: r for r in summary_rows(config, scale, 64)}
+    assert frozen["pamae_pi0"]["trainable"] == frozen["pamae_pi0"]["action"]
 
 
 def fake_checkpoint(method: MethodConfig, seed=0, phi_frames=None) -> dict:

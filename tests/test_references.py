@@ -92,11 +92,13 @@ def test_a_demo_replayed_on_its_own_start_state_succeeds_where_it_did(demo_store
     # trial 0 of seed 0 starts from the demo's own seed: the replay is exact
     replayed = reference_episodes("replay", TASK, 0, 1, int(demo["seed"]), LOW, replayed=actions)
     assert replayed["success"].tolist() == [True] and replayed["steps"].tolist() == [len(actions)]
+    # the command replays it on the evaluation's own trial states (a demo seed is refused there)
     out = tmp_path / "replay.parquet"
     args = ["--scale", "smoke", "--reference", "replay", "--task", TASK, "--seed", "0", "--trials", "1"]
-    args += ["--eval-seed-start", str(demo["seed"]), "--randomization", str(LOW), "--max-steps", "400"]
+    args += ["--randomization", str(LOW), "--max-steps", "400"]
     assert pamae_main(["reference", *args, "--demos", str(demo_store), "--out", str(out)]) == 0
-    pd.testing.assert_frame_equal(pd.read_parquet(out), replayed)
+    on_trials = reference_episodes("replay", TASK, 0, 1, 1_000_000, LOW, max_steps=400, replayed=actions)
+    pd.testing.assert_frame_equal(pd.read_parquet(out), on_trials)
 
 
 def test_replay_needs_a_demo_and_only_replay_takes_one(tmp_path, capsys):

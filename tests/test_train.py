@@ -46,6 +46,14 @@ def finetune(world, method, out, *extra, config=None):
     run(config, "finetune", method, out, world["demos"], world["labels"], init, *extra)
 
 
+def frozen_run(world, method):
+    """root/ft_METHOD: a finished frozen-backbone fine-tune, made here when no test made it yet."""
+    out = world["root"] / f"ft_{method}"
+    if not (out / "model.pt").exists():
+        finetune(world, method, out, "--overwrite", config=world["frozen"])
+    return out
+
+
 def weights(path):
     return torch.load(path, weights_only=True)["model"]
 
@@ -171,6 +179,7 @@ def test_cached_and_live_context_agree(world):
     index = torch.tensor([5, 0, 17, 3])
     for a, b in zip(cache(index), live(index), strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    frozen_run(world, "pamae_pi0")
     finetune(world, "pamae_pi0", root / "live", "--live-context", config=world["frozen"])
     assert_same_weights(
         weights(root / "ft_pamae_pi0" / "model.pt"), weights(root / "live" / "model.pt"), atol=1e-5
@@ -224,7 +233,7 @@ def test_argument_errors_name_the_culprit(world):
     with pytest.raises(ValueError, match="backbone 'pi0', but methods.pamae_pi05.backbone is 'pi05'"):
         run(config, "finetune", "pamae_pi05", root / "e5", demos, labels, init)
     with pytest.raises(ValueError, match="expected a pretraining checkpoint"):
-        run(config, "finetune", "pi0", root / "e6", demos, labels, root / "ft_pi0" / "model.pt")
+        run(config, "finetune", "pi0", root / "e6", demos, labels, frozen_run(world, "pi0") / "model.pt")
     with pytest.raises(ValueError, match="pi0_noisy is a positive control of 'pi0': it is never trained"):
         run(config, "finetune", "pi0_noisy", root / "e7", demos, labels, init)
     with pytest.raises(ValueError, match="--holdout-episodes must be >= 0"):
