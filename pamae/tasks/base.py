@@ -40,6 +40,7 @@ import numpy as np
 
 from pamae.features import ACTION_DIM, ENV_STATE_DIM, finger_opening
 from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
+from pamae.tasks.camera_renderer import CameraRenderer, shared_renderer
 from pamae.tasks.lean_control import LeanControl
 
 # isort: split
@@ -369,9 +370,30 @@ class PamaeTask(ManipulationEnv):
         return list(zip(self.camera_names, self.camera_heights, self.camera_widths, strict=True))
 
     def render_cameras(self) -> dict[str, np.ndarray]:
-        """Upright RGB images (H, W, 3) uint8 from every camera at its `camera_heights` x `camera_widths`."""
+        """Upright RGB images (H, W, 3) uint8 from every camera at its `camera_heights` x `camera_widths`.
+
+        Drawn by the process's shared `CameraRenderer` (pamae.tasks.camera_renderer): both
+        cameras in one pass of the rasterizer, one GL context for every env and episode, and
+        bitwise the images of robosuite's `sim.render` (`robosuite_camera_images`). Needs no
+        offscreen renderer of robosuite's (`has_offscreen_renderer`).
+        """
+        return self.camera_renderer().render(self.sim.model._model, self.sim.data._data)
+
+    def camera_renderer(self) -> CameraRenderer:
+        """The shared renderer of this env's cameras and drawn geom groups."""
+        geomgroup = (int(self.render_collision_mesh), int(self.render_visual_mesh), 1, 0, 0, 0)
+        return shared_renderer(self.camera_views(), geomgroup)
+
+    def robosuite_camera_images(self) -> dict[str, np.ndarray]:
+        """`render_cameras` the way robosuite renders: one `sim.render` per camera, through this
+        env's own offscreen context (or the one it borrowed). The reference the fast path is
+        tested and benchmarked against."""
         if self._renderer_owner is not None:
             return self._render_through(self._renderer_owner)
+        if self.sim._render_context_offscreen is None:
+            name = type(self).__name__
+            raise ValueError(f"{name} has no offscreen renderer (has_offscreen_renderer=False)")
+        self.sim._render_context_offscreen.gl_ctx.make_current()  # another context may be current
         images = {}
         for cam, height, width in self.camera_views():
             image = self.sim.render(camera_name=cam, width=width, height=height)
@@ -402,7 +424,7 @@ class PamaeTask(ManipulationEnv):
         lent = context.model, context.data
         context.model, context.data = self.sim.model, self.sim.data
         try:
-            return owner.render_cameras()
+            return owner.robosuite_camera_images()
         finally:
             context.model, context.data = lent
 
