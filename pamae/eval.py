@@ -32,12 +32,10 @@ Outputs (Parquet, written atomically):
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import traceback
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -58,6 +56,7 @@ from pamae.config import RANDOMIZATION, Setting, add_config_arguments, step_conf
 from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
 from pamae.device import add_device_arguments  # noqa: E402
+from pamae.heap import frozen_heap  # noqa: E402
 from pamae.physics import mj_data, physics_fault, warning_counts  # noqa: E402
 from pamae.tasks import get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
@@ -301,45 +300,16 @@ def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
     return rows
 
 
-@contextmanager
-def frozen_heap() -> Iterator[None]:
-    """Keep the objects alive at the start (torch, robosuite, the policy) out of garbage collection
-    while the block runs (`gc.freeze`), and give them back to it afterwards.
-
-    Why: a full collection walks every tracked object, about 0.25 s with a policy loaded, and
-    robosuite's `MjSim.free` runs one per closed env on top of the automatic ones: 3 s of a
-    30 s, 20-trial job (docs/measurements.md). Objects made inside the block are collected as
-    usual; nothing the rollouts compute depends on when a collection runs. A caller that froze
-    the heap itself keeps its freeze (`gc.unfreeze` would undo it): then this does nothing.
-    """
-    if gc.get_freeze_count():
-        yield
-        return
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-
-
 def make_eval_envs(task_id: str, count: int, policy: ChunkPolicy, randomization: float) -> list[PamaeTask]:
     """`count` envs for lockstep trials, without robosuite observables (evaluation reads the
-    state it needs from the sim). For a policy that reads images the first env owns the one
-    offscreen renderer and the others borrow it (a render context costs ~1 s to build)."""
+    state it needs from the sim) and without robosuite's offscreen renderers: a policy's images
+    come from `render_cameras`, whose one shared renderer draws every env's cameras (building a
+    render context costs ~1 s on the software rasterizer)."""
     size = int(getattr(policy, "image_size", 84))
-    envs = []
-    for index in range(count):
-        env = make_env(
-            task_id,
-            has_offscreen_renderer=policy.needs_images and index == 0,
-            camera_size=size,
-            randomization=randomization,
-            observations=False,
-        )
-        if policy.needs_images and index > 0:
-            env.borrow_renderer(envs[0])
-        envs.append(env)
-    return envs
+    return [
+        make_env(task_id, camera_size=size, randomization=randomization, observations=False)
+        for _ in range(count)
+    ]
 
 
 def evaluate(

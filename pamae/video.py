@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,7 @@ import pamae.eval as ev
 from pamae.atomic import atomic_file
 from pamae.config import Setting, add_config_arguments, step_config
 from pamae.data.labels import THRESHOLDS, phase_labels
+from pamae.heap import frozen_heap
 from pamae.tasks import get_task, make_env
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.rollout import restore_scene
@@ -129,14 +131,9 @@ def replay_trial(
 
 
 def render_states(task_id: str, recording: Recording, size: int, randomization: float) -> list[np.ndarray]:
-    """(size, 2 * size, 3) agentview | wrist images of every recorded state (`pamae render`'s way)."""
-    env = make_env(
-        task_id,
-        has_offscreen_renderer=True,
-        camera_size=size,
-        randomization=randomization,
-        observations=False,
-    )
+    """(size, 2 * size, 3) agentview | wrist images of every recorded state (`pamae render`'s way:
+    the shared renderer of `render_cameras`, no offscreen renderer of robosuite's)."""
+    env = make_env(task_id, camera_size=size, randomization=randomization, observations=False)
     try:
         restore_scene(env, recording.ep_meta, recording.model_file)
         frames = []
@@ -299,7 +296,36 @@ def make_video(
     record: pd.Series | None = None,
     routing: pd.DataFrame | None = None,
 ) -> dict:
-    """Replay one trial, write its MP4 to `out` and its description to out.json; return that."""
+    """Replay one trial, write its MP4 to `out` and its description to out.json; return that.
+
+    The description holds no wall-clock field, so a rerun rewrites it byte for byte; the replay's
+    and the video's seconds go to stderr (the job's log). The heap alive at the start stays out
+    of garbage collection meanwhile (`pamae.heap.frozen_heap`: robosuite runs a full collection
+    for every sim it frees, here two per video).
+    """
+    with frozen_heap():
+        return _make_video(
+            policy, method, task_id, trial_seed, out, execute, thresholds, size, fps, max_steps,
+            randomization, action_noise, record, routing,
+        )  # fmt: skip
+
+
+def _make_video(
+    policy: ev.ChunkPolicy,
+    method: str,
+    task_id: str,
+    trial_seed: int,
+    out: Path,
+    execute: int,
+    thresholds: dict,
+    size: int,
+    fps: float,
+    max_steps: int | None,
+    randomization: float,
+    action_noise: float,
+    record: pd.Series | None,
+    routing: pd.DataFrame | None,
+) -> dict:
     if size < 16:
         raise ValueError(f"--size must be at least 16 pixels, got {size}")
     if not fps > 0:
@@ -345,8 +371,11 @@ def make_video(
         width=int(frames[0].shape[1]),
         height=int(frames[0].shape[0]),
         bytes=Path(out).stat().st_size,
-        replay_s=round(replayed - start, 2),
-        video_s=round(time.perf_counter() - replayed, 2),
+    )
+    print(
+        f"video {Path(out).name} ({task_id}, trial seed {trial_seed}): replay {replayed - start:.2f} s, "
+        f"frames and MP4 {time.perf_counter() - replayed:.2f} s",
+        file=sys.stderr,
     )
     with atomic_file(Path(out).with_suffix(".json"), overwrite=True) as tmp:
         tmp.write_text(json.dumps(info, indent=1) + "\n")

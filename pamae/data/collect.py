@@ -23,6 +23,7 @@ from tqdm import tqdm
 from pamae.atomic import check_replaceable
 from pamae.config import Setting, add_config_arguments, lookup, step_config
 from pamae.data.store import is_store, write_store
+from pamae.heap import frozen_heap
 from pamae.sim import panda_osc_config
 from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
@@ -124,19 +125,20 @@ def collect(
     if overwrite:
         check_replaceable(out, is_store, "a demo store")  # before minutes of collection, not after
     env_kwargs = collection_env_kwargs(randomization)
-    env = make_env(task_id, **env_kwargs, observations=False)  # the recorder reads the sim itself
-    expert = spec.expert_cls(env)
     records: list[EpisodeRecord] = []
     attempts = 0
-    with tqdm(total=episodes, desc=f"collect {task_id}", disable=not show_progress) as bar:
-        while len(records) < episodes and attempts < max_attempts:
-            record = run_expert_episode(env, expert, seed + attempts)
-            attempts += 1
-            if record.success:
-                records.append(record)
-                bar.update(1)
-            bar.set_postfix(attempts=attempts)
-    env.close()
+    with frozen_heap():  # the automatic full collections and robosuite's at close (pamae.heap)
+        env = make_env(task_id, **env_kwargs, observations=False)  # the recorder reads the sim itself
+        expert = spec.expert_cls(env)
+        with tqdm(total=episodes, desc=f"collect {task_id}", disable=not show_progress) as bar:
+            while len(records) < episodes and attempts < max_attempts:
+                record = run_expert_episode(env, expert, seed + attempts)
+                attempts += 1
+                if record.success:
+                    records.append(record)
+                    bar.update(1)
+                bar.set_postfix(attempts=attempts)
+        env.close()
     if len(records) < episodes:
         raise RuntimeError(
             f"{task_id}: the expert succeeded on only {len(records)} of {attempts} attempts "

@@ -30,6 +30,7 @@ from pamae.data.store import (
     read_store,
     write_store,
 )
+from pamae.heap import frozen_heap
 from pamae.sim import robosuite
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.rollout import restore_scene
@@ -76,21 +77,26 @@ def render_store(
         check_replaceable(out, is_store, "a demo store")
     store = read_store(demos)
     env_args = store.info["env_args"]
-    env = robosuite.make(
-        env_args["env_name"], **env_args["env_kwargs"], has_offscreen_renderer=True, camera_size=size
-    )
     frames = store.frames.copy()
     columns: dict[str, list[bytes]] = {key: [] for key in IMAGE_KEYS}
     total = len(frames)
-    with tqdm(total=total, desc=f"render {demos.name}", unit="frame", disable=not show_progress) as bar:
-        for _, episode in store.episodes.iterrows():
-            restore_episode(env, episode)
-            episode_frames = frames.iloc[episode["dataset_from_index"] : episode["dataset_to_index"]]
-            rendered = render_frames(env, episode_frames["sim_state"].to_list())
-            for key in IMAGE_KEYS:
-                columns[key].extend(rendered[key])
-            bar.update(len(episode_frames))
-    env.close()
+    # no offscreen renderer of robosuite's (it would build a render context per restored episode):
+    # `render_cameras` draws through the process's shared one; the heap stays out of the full
+    # collection that robosuite runs for every sim a restore frees
+    with frozen_heap():
+        env = robosuite.make(env_args["env_name"], **env_args["env_kwargs"], camera_size=size)
+        bar = tqdm(total=total, desc=f"render {demos.name}", unit="frame", disable=not show_progress)
+        try:
+            for _, episode in store.episodes.iterrows():
+                restore_episode(env, episode)
+                episode_frames = frames.iloc[episode["dataset_from_index"] : episode["dataset_to_index"]]
+                rendered = render_frames(env, episode_frames["sim_state"].to_list())
+                for key in IMAGE_KEYS:
+                    columns[key].extend(rendered[key])
+                bar.update(len(episode_frames))
+        finally:
+            bar.close()
+            env.close()
     for key in IMAGE_KEYS:
         frames[key] = columns[key]
     info = dict(store.info)

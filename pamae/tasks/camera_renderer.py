@@ -210,6 +210,7 @@ class CameraRenderer:
         self._keys: dict[int, tuple[weakref.ref, str]] = {}  # id(model) -> (model, assets key)
         self._layouts: dict[tuple[int, str], tuple[weakref.ref, SceneLayout]] = {}
         self.contexts_built = 0
+        self.skipped: dict[str, int] = {}  # per camera: geoms drawn as nothing in the last render
         self.cull = True  # False: draw every geom (benchmarks measure what skipping saves)
 
     def _assets_key(self, model: mujoco.MjModel) -> str:
@@ -264,8 +265,10 @@ class CameraRenderer:
             mujoco.mjv_updateScene(
                 model, data, self._option, self._perturb, self._camera, mujoco.mjtCatBit.mjCAT_ALL, scene
             )
+            self.skipped[name] = 0
             if self.cull:
-                skip_unseen(scene, data, ViewVolume(scene, width, height), self._layout(model, name))
+                volume = ViewVolume(scene, width, height)
+                self.skipped[name] = skip_unseen(scene, data, volume, self._layout(model, name))
             viewport = mujoco.MjrRect(0, 0, width, height)
             mujoco.mjr_render(viewport, scene, context)
             pixels = np.empty((height, width, 3), dtype=np.uint8)
