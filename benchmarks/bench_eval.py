@@ -18,6 +18,12 @@ In one run on one machine, the same `pamae.eval.evaluate` job (same trials, same
 Also checks that both ways give the same episode table (they must: the physics is bitwise the
 same and a trial's actions do not depend on its batch). Goals: at least 3x the episodes per
 second of before; policy overhead under 30%. The breakdown says where the job's time goes.
+
+Rendering: `--rounds` times, taking turns, the "now" job and the same job with robosuite's
+renderer (env 0 owns robosuite's offscreen context, the others borrow it, one `sim.render`
+per camera: evaluation's rendering before the shared `CameraRenderer`); the last lines give
+each round's rendering seconds both ways, their ratio and the policy overhead of each "now"
+job (the episode tables must be the same: the images are).
 """
 
 from __future__ import annotations
@@ -52,6 +58,31 @@ def before_issue_14():
             yield
     finally:
         pamae.eval.make_env = make_env
+
+
+@contextmanager
+def robosuite_rendering():
+    """Evaluation's rendering before the shared renderer, in every job run inside."""
+    make_eval_envs, render_cameras = pamae.eval.make_eval_envs, PamaeTask.render_cameras
+
+    def own_and_borrowed(task_id: str, count: int, policy, randomization: float) -> list[PamaeTask]:
+        envs = []
+        for index in range(count):
+            env = pamae.eval.make_env(
+                task_id, has_offscreen_renderer=policy.needs_images and index == 0,
+                camera_size=int(policy.image_size), randomization=randomization, observations=False,
+            )  # fmt: skip
+            if policy.needs_images and index > 0:
+                env.borrow_renderer(envs[0])
+            envs.append(env)
+        return envs
+
+    pamae.eval.make_eval_envs = own_and_borrowed
+    PamaeTask.render_cameras = PamaeTask.robosuite_camera_images
+    try:
+        yield
+    finally:
+        pamae.eval.make_eval_envs, PamaeTask.render_cameras = make_eval_envs, render_cameras
 
 
 @contextmanager
@@ -124,6 +155,7 @@ def main() -> None:
     )
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's time limit")
     parser.add_argument("--batch", type=int, default=None, help="trials in lockstep now (default: all)")
+    parser.add_argument("--rounds", type=int, default=1, help="now / robosuite-renderer job pairs")
     args = parser.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
@@ -150,6 +182,21 @@ def main() -> None:
         + ", ".join(f"{label} {value:.1f} s" for label, value in parts.items())
         + f", the rest (env building, logs, tables) {other:.1f} s"
     )
+    same, lines = True, []
+    for index in range(args.rounds):
+        with robosuite_rendering():
+            _, old, old_parts = job(policy, args, batch=args.batch or args.trials)
+        if index:  # round 0 reuses the "now" job above
+            now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
+        same = same and old.equals(now)
+        overhead = 100 * ((now_s - parts["env building"]) / zero_s - 1)
+        ratio = old_parts["rendering"] / max(parts["rendering"], 1e-9)
+        lines.append(
+            f"round {index}: rendering robosuite {old_parts['rendering']:.2f} s, shared renderer "
+            f"{parts['rendering']:.2f} s ({ratio:.2f}x); now: policy overhead {overhead:.0f}%"
+        )
+    print(f"rendering, {args.rounds} round(s) taking turns; same episode table: {same}")
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":

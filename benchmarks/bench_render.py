@@ -17,9 +17,13 @@ same task state, the ways taking turns round by round (a shared machine's load h
 - pamae: `render_cameras` as the envs render now (skipping geoms outside each view);
 
 then the per-episode cost of `pamae render`'s scene restore (`restore_scene`): with robosuite's
-offscreen renderer (a new render context per episode) and without (the shared renderer).
-Prints frame pairs/s (median over rounds, with the range), ms per pair and the ratio to the raw
-two-call path; whether the images are bitwise those of robosuite is checked on every state.
+offscreen renderer (a new render context per episode) and without (the shared renderer); and
+with --store-episodes N, `pamae render` itself (`render_store`) on a store of N expert demos of
+the task, taking turns with the way it rendered before (robosuite's offscreen renderer, its
+`sim.render` per camera, no frozen heap): frames/s both ways, per round.
+Prints frame pairs/s (median over rounds, with the range), ms per pair, CPU ms per pair (all
+threads of the process: what a loaded machine pays) and the ratio to the raw two-call path;
+whether the images are bitwise those of robosuite is checked on every state.
 --threads sets llvmpipe's LP_NUM_THREADS (default: as the environment has it, else the
 driver's default, a thread per core). --tiny: a seconds-long run for the test suite.
 """
@@ -27,11 +31,14 @@ driver's default, a thread per core). --tiny: a seconds-long run for the test su
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 
 def parse_args() -> argparse.Namespace:
@@ -42,6 +49,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=5, help="rounds")
     parser.add_argument("--episodes", type=int, default=3, help="scene restores timed per way")
     parser.add_argument("--threads", type=int, default=None, help="LP_NUM_THREADS for llvmpipe")
+    parser.add_argument("--store-episodes", type=int, default=0, help="time `pamae render` on N demos")
     parser.add_argument("--tiny", action="store_true", help="16 px, 2 pairs, 1 round, 1 restore")
     args = parser.parse_args()
     if args.tiny:
@@ -57,6 +65,9 @@ if ARGS.threads is not None:  # llvmpipe reads it when the first GL context is m
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+import pamae.data.render  # noqa: E402
+from pamae.data.collect import collect  # noqa: E402
+from pamae.data.store import read_store  # noqa: E402
 from pamae.tasks import make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
 from pamae.tasks.rollout import restore_scene  # noqa: E402
@@ -149,6 +160,49 @@ def restore_seconds(task: str, size: int, episodes: int, robosuite_context: bool
     return statistics.mean(seconds)
 
 
+@contextlib.contextmanager
+def render_store_before() -> Iterator[None]:
+    """`render_store` as it was: robosuite's offscreen renderer, `sim.render`, no frozen heap."""
+    module = pamae.data.render
+    robosuite, heap, draw = module.robosuite, module.frozen_heap, PamaeTask.render_cameras
+
+    class WithRenderer:
+        @staticmethod
+        def make(*args, **kwargs):
+            return robosuite.make(*args, **kwargs, has_offscreen_renderer=True)
+
+    module.robosuite, module.frozen_heap = WithRenderer, contextlib.nullcontext
+    PamaeTask.render_cameras = PamaeTask.robosuite_camera_images
+    try:
+        yield
+    finally:
+        module.robosuite, module.frozen_heap = robosuite, heap
+        PamaeTask.render_cameras = draw
+
+
+def time_render_store(task: str, size: int, episodes: int, rounds: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        demos = Path(tmp) / "demos"
+        collect(task, episodes, seed=0, out=demos, show_progress=False)
+        frames = len(read_store(demos, columns=["index"]).frames)
+        rates: dict[str, list[float]] = {"before": [], "now": []}
+        for index in range(rounds):
+            for way in ("before", "now"):
+                out = Path(tmp) / f"{way}{index}"
+                started = time.perf_counter()
+                with render_store_before() if way == "before" else contextlib.nullcontext():
+                    pamae.data.render.render_store(demos, out, size, show_progress=False)
+                rates[way].append(frames / (time.perf_counter() - started))
+        before, now = rates["before"], rates["now"]
+        ratios = [b / a for a, b in zip(before, now, strict=True)]
+        print(
+            f"pamae render, {episodes} demo(s), {frames} frames: before {statistics.median(before):.1f} "
+            f"frames/s ({min(before):.1f}-{max(before):.1f}), now {statistics.median(now):.1f} "
+            f"({min(now):.1f}-{max(now):.1f}): {statistics.median(ratios):.2f}x "
+            f"(rounds {min(ratios):.2f}-{max(ratios):.2f})"
+        )
+
+
 def main() -> None:
     args = ARGS
     env = make_env(args.task, has_offscreen_renderer=True, camera_size=args.size, observations=False)
@@ -163,6 +217,7 @@ def main() -> None:
         "pamae render_cameras": env.render_cameras,
     }
     rates: dict[str, list[float]] = {name: [] for name in ways}
+    cpu_ms: dict[str, list[float]] = {name: [] for name in ways}  # all threads of the process
     differing: dict[str, int] = {name: 0 for name in ways}
     for _ in range(args.repeats):
         for _ in range(3):  # a new state per round: arm, gripper and objects move
@@ -172,22 +227,26 @@ def main() -> None:
             if name != "empty scene":
                 differing[name] += differing_pixels(draw(), reference)
             draw()  # warm
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             for _ in range(args.pairs):
                 draw()
             rates[name].append(args.pairs / (time.perf_counter() - started))
+            cpu_ms[name].append(1e3 * (time.process_time() - cpu) / args.pairs)
     threads = os.environ.get("LP_NUM_THREADS", "driver default")
     print(
         f"task {args.task}, {args.size} px, 2 cameras, LP_NUM_THREADS={threads}, "
         f"{args.repeats} rounds x {args.pairs} pairs"
     )
-    print(f"{'way':26s} {'pairs/s':>8s} {'range':>15s} {'ms/pair':>8s} {'x raw':>6s}  differing px")
+    head = f"{'way':26s} {'pairs/s':>8s} {'range':>15s} {'ms/pair':>8s} {'cpu ms':>7s} {'x raw':>6s}"
+    print(head + "  differing px")
     raw = statistics.median(rates["raw mujoco, two calls"])
     for name, values in rates.items():
         rate = statistics.median(values)
         check = "-" if name == "empty scene" else str(differing[name])
         low, high = min(values), max(values)
-        print(f"{name:26s} {rate:8.1f} {low:7.1f}-{high:<7.1f} {1e3 / rate:8.2f} {rate / raw:6.2f}  {check}")
+        cpu = statistics.median(cpu_ms[name])
+        row = f"{name:26s} {rate:8.1f} {low:7.1f}-{high:<7.1f} {1e3 / rate:8.2f} {cpu:7.2f} {rate / raw:6.2f}"
+        print(f"{row}  {check}")
     ours, theirs = rates["pamae render_cameras"], rates["robosuite sim.render"]
     ratios = [a / b for a, b in zip(ours, theirs, strict=True)]
     print(
@@ -199,8 +258,10 @@ def main() -> None:
     shared = restore_seconds(args.task, args.size, args.episodes, robosuite_context=False)
     print(
         f"scene restore + first pair per episode: robosuite context {with_context:.3f} s, "
-        f"shared renderer {shared:.3f} s"
+        f"shared {shared:.3f} s"
     )
+    if args.store_episodes:
+        time_render_store(args.task, args.size, args.store_episodes, args.repeats)
     sys.stdout.flush()
 
 

@@ -194,6 +194,54 @@ def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_
     ]
     parts = dict(re.findall(r"(env building|rendering|policy inference|env steps) (\d+\.\d) s", lines[4]))
     assert parts.keys() == {"env building", "rendering", "policy inference", "env steps"}
+    assert lines[5] == "rendering, 1 round(s) taking turns; same episode table: True"
+    old, new, ratio = map(
+        float,
+        match(
+            rf"round 0: rendering robosuite {NUMBER} s, shared renderer {NUMBER} s \({NUMBER}x\); "
+            r"now: policy overhead -?\d+%",
+            lines[6],
+        ),
+    )
+    assert old > 0 and new > 0 and ratio == pytest.approx(old / new, abs=0.01 + 0.01 * ratio)
+
+
+def test_bench_render_times_every_way_and_finds_them_bitwise_but_side_by_side(tmp_path):
+    lines = run_script("bench_render.py", "--tiny", "--threads", "0", cwd=tmp_path)
+    assert lines[0] == "task shelf_insert, 16 px, 2 cameras, LP_NUM_THREADS=0, 1 rounds x 2 pairs"
+    assert lines[1].split() == [
+        "way",
+        "pairs/s",
+        "range",
+        "ms/pair",
+        "cpu",
+        "ms",
+        "x",
+        "raw",
+        "differing",
+        "px",
+    ]
+    row = rf"\s+{NUMBER}\s+{NUMBER}-{NUMBER}\s+{NUMBER}\s+{NUMBER}\s+{NUMBER}\s+(-|\d+)"
+    ways = ["empty scene", "raw mujoco, two calls", "raw mujoco, one call", "robosuite sim.render"]
+    ways += ["pamae, all geoms", "pamae render_cameras"]
+    rates = {}
+    for way, line in zip(ways, lines[2:8], strict=True):
+        rate, low, high, ms, cpu, ratio, differing = match(re.escape(way) + row, line)
+        assert float(low) <= float(rate) <= float(high) and float(ms) == pytest.approx(
+            1e3 / float(rate), rel=0.01
+        )
+        assert (differing == "-") == (way == "empty scene")
+        if way not in ("empty scene", "raw mujoco, one call"):
+            assert differing == "0", line  # bitwise the images of robosuite's sim.render
+        rates[way] = float(rate)
+    (speedup,) = match(rf"pamae render_cameras over robosuite sim.render: {NUMBER}x \(rounds .*\)", lines[8])
+    assert float(speedup) == pytest.approx(
+        rates["pamae render_cameras"] / rates["robosuite sim.render"], rel=0.02
+    )
+    restore = (
+        rf"scene restore \+ first pair per episode: robosuite context {NUMBER} s, shared renderer {NUMBER} s"
+    )
+    assert all(float(seconds) > 0 for seconds in match(restore, lines[9]))
 
 
 def test_subgoals_counts_every_trial_once(checkpoint, tmp_path):

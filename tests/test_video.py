@@ -83,3 +83,20 @@ def test_errors_name_the_trial_seed_and_the_checkpoint(evaluated, tmp_path, caps
     assert main(video_argv(policy, episodes, "--trial-seed", "4002", *out, "--action-noise", "0.1")) == 1
     assert "evaluated with --action-noise 0.0, not 0.1" in capsys.readouterr().err
     assert not (tmp_path / "v.mp4").exists()
+
+
+def test_a_rerun_rewrites_the_sidecar_byte_for_byte_and_logs_its_timings(evaluated, tmp_path, capsys):
+    """The sidecar holds no wall-clock field (a rerun leaves a committed copy unchanged); the
+    replay's and the video's seconds go to stderr, the job's log."""
+    policy, episodes = evaluated
+    seed = str(pd.read_parquet(episodes)["env_seed"].iloc[0])
+    sidecars = []
+    for run in ("first", "second"):
+        out = tmp_path / run / "trial.mp4"
+        out.parent.mkdir()
+        assert main(video_argv(policy, episodes, "--trial-seed", seed, "--out", str(out))) == 0
+        sidecars.append(out.with_suffix(".json").read_bytes())
+        assert "replay" in capsys.readouterr().err
+    assert sidecars[0] == sidecars[1]
+    info = json.loads(sidecars[0])
+    assert not {key for key in info if key.endswith("_s") or "time" in key or "second" in key}
