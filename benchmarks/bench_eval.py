@@ -192,8 +192,8 @@ def main() -> None:
         overhead = 100 * ((now_s - parts["env building"]) / zero_s - 1)
         ratio = old_parts["rendering"] / max(parts["rendering"], 1e-9)
         lines.append(
-            f"round {index}: rendering robosuite {old_parts['rendering']:.2f} s, shared renderer "
-            f"{parts['rendering']:.2f} s ({ratio:.2f}x); now: policy overhead {overhead:.0f}%"
+            f"round {index}: rendering robosuite {old_parts['rendering']:.3f} s, shared renderer "
+            f"{parts['rendering']:.3f} s ({ratio:.2f}x); now: policy overhead {overhead:.0f}%"
         )
     print(f"rendering, {args.rounds} round(s) taking turns; same episode table: {same}")
     print("\n".join(lines))

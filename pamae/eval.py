@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,10 +44,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
-
-# One rasterizer thread per job: Snakemake runs evaluation jobs side by side, and llvmpipe's
-# default (a thread per core) then only oversubscribes the cores. Set LP_NUM_THREADS to override.
-os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae import controls  # noqa: E402
 from pamae.atomic import atomic_file  # noqa: E402

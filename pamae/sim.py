@@ -1,9 +1,10 @@
 """One place that imports robosuite with our process-wide settings.
 
 robosuite reads its macros and builds its logger at import time, so the settings must be in
-place before the first import: EGL rendering unless the user chose another backend, images
-in OpenCV convention (upright), a 5 ms physics step, and none of the import-time advice about
-private macro files or optional robot packages that we do not use.
+place before the first import: EGL rendering unless the user chose another backend, llvmpipe
+without rasterizer threads, images in OpenCV convention (upright), a 5 ms physics step, and
+none of the import-time advice about private macro files or optional robot packages that we
+do not use.
 """
 
 from __future__ import annotations
@@ -17,6 +18,11 @@ import sys
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+# llvmpipe rasterizes in the calling thread: at 84 px a camera's cost is its geometry, which the
+# calling thread processes anyway, and rasterizer threads (the default: one per core) only add
+# hand-offs and oversubscribe cores that Snakemake's jobs share. 0 took the least CPU per frame
+# pair of 0, 1 and 2 (docs/rendering.md); images do not depend on it. Set LP_NUM_THREADS to override.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import mujoco  # noqa: E402
 

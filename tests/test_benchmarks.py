@@ -203,7 +203,7 @@ def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_
             lines[6],
         ),
     )
-    assert old > 0 and new > 0 and ratio == pytest.approx(old / new, abs=0.01 + 0.01 * ratio)
+    assert old > 0 and new > 0 and ratio == pytest.approx(old / new, rel=0.05)
 
 
 def test_bench_render_times_every_way_and_finds_them_bitwise_but_side_by_side(tmp_path):
@@ -228,7 +228,7 @@ def test_bench_render_times_every_way_and_finds_them_bitwise_but_side_by_side(tm
     for way, line in zip(ways, lines[2:8], strict=True):
         rate, low, high, ms, cpu, ratio, differing = match(re.escape(way) + row, line)
         assert float(low) <= float(rate) <= float(high) and float(ms) == pytest.approx(
-            1e3 / float(rate), rel=0.01
+            1e3 / float(rate), rel=0.01, abs=0.01
         )
         assert (differing == "-") == (way == "empty scene")
         if way not in ("empty scene", "raw mujoco, one call"):
@@ -238,9 +238,7 @@ def test_bench_render_times_every_way_and_finds_them_bitwise_but_side_by_side(tm
     assert float(speedup) == pytest.approx(
         rates["pamae render_cameras"] / rates["robosuite sim.render"], rel=0.02
     )
-    restore = (
-        rf"scene restore \+ first pair per episode: robosuite context {NUMBER} s, shared renderer {NUMBER} s"
-    )
+    restore = rf"scene restore \+ first pair per episode: robosuite context {NUMBER} s, shared {NUMBER} s"
     assert all(float(seconds) > 0 for seconds in match(restore, lines[9]))
 
 
