@@ -89,6 +89,7 @@ def robosuite_rendering():
 def timed(seconds: dict[str, float]):
     """Accumulate the time spent in env.step, rendering and the policy call into `seconds`."""
     patched = [(PamaeTask, "step", "env steps"), (PamaeTask, "render_cameras", "rendering")]
+    patched += [(PamaeTask, "robosuite_camera_images", "rendering")]
     patched += [
         (Policy, "predict_chunks", "policy inference"),
         (pamae.eval, "make_eval_envs", "env building"),

@@ -30,6 +30,7 @@ Neither reward nor observables touch the physics.
 
 from __future__ import annotations
 
+import gc
 import json
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
@@ -393,12 +394,18 @@ class PamaeTask(ManipulationEnv):
         if self.sim._render_context_offscreen is None:
             name = type(self).__name__
             raise ValueError(f"{name} has no offscreen renderer (has_offscreen_renderer=False)")
-        self.sim._render_context_offscreen.gl_ctx.make_current()  # another context may be current
-        images = {}
-        for cam, height, width in self.camera_views():
-            image = self.sim.render(camera_name=cam, width=width, height=height)
-            images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
-        return images
+        collecting = gc.isenabled()
+        gc.disable()  # a context freed by a collection would release ours (CameraRenderer.render)
+        try:
+            self.sim._render_context_offscreen.gl_ctx.make_current()  # another may be current
+            images = {}
+            for cam, height, width in self.camera_views():
+                image = self.sim.render(camera_name=cam, width=width, height=height)
+                images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
+            return images
+        finally:
+            if collecting:
+                gc.enable()
 
     def borrow_renderer(self, owner: PamaeTask) -> None:
         """Render this env's cameras with `owner`'s offscreen context instead of one of its own.

@@ -26,6 +26,7 @@ Images are upright RGB uint8 arrays, bitwise equal to robosuite's `sim.render` f
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import weakref
 
@@ -253,7 +254,21 @@ class CameraRenderer:
         self.contexts_built += 1
 
     def render(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        """Upright (H, W, 3) uint8 images of every view of `model` in the state `data`."""
+        """Upright (H, W, 3) uint8 images of every view of `model` in the state `data`.
+
+        Garbage collection is held off meanwhile: a robosuite render context that a collection
+        frees calls `eglReleaseThread`, which would leave this thread without a current context
+        halfway through the draw (unreproducible images, seen as a flaky test).
+        """
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._render(model, data)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _render(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
         self._gl.make_current()  # another context (robosuite's) may have been made current since
         self._prepare(model)
         scene, context = self._scene, self._context
