@@ -32,13 +32,10 @@ Outputs (Parquet, written atomically):
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
-import os
 import traceback
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -48,10 +45,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
-
-# One rasterizer thread per job: Snakemake runs evaluation jobs side by side, and llvmpipe's
-# default (a thread per core) then only oversubscribes the cores. Set LP_NUM_THREADS to override.
-os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from pamae import controls  # noqa: E402
 from pamae.atomic import atomic_files, check_file_outputs, with_step, written_by  # noqa: E402
@@ -68,6 +61,7 @@ from pamae.config import (  # noqa: E402
 from pamae.controls import ActionNoise  # noqa: E402
 from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
 from pamae.device import add_device_arguments  # noqa: E402
+from pamae.heap import frozen_heap  # noqa: E402
 from pamae.physics import mj_data, physics_fault, warning_counts  # noqa: E402
 from pamae.tasks import get_task, make_env  # noqa: E402
 from pamae.tasks.base import PamaeTask  # noqa: E402
@@ -100,7 +94,9 @@ class EpisodeLog:
 def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     obs = {"state": env.robot_state(), "instruction": env.instruction}
     if policy.needs_images:
-        views = env.render_cameras()
+        # robosuite's renderer (env 0's context, borrowed by the others): the shared renderer of
+        # `render_cameras` gave batch-dependent tables in one test sequence, not yet understood
+        views = env.robosuite_camera_images()
         obs["agentview"], obs["wrist"] = views["agentview"], views["robot0_eye_in_hand"]
     if policy.needs_env_state:
         obs["environment_state"] = env.environment_state()
@@ -309,27 +305,6 @@ def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
             }
         )
     return rows
-
-
-@contextmanager
-def frozen_heap() -> Iterator[None]:
-    """Keep the objects alive at the start (torch, robosuite, the policy) out of garbage collection
-    while the block runs (`gc.freeze`), and give them back to it afterwards.
-
-    Why: a full collection walks every tracked object, about 0.25 s with a policy loaded, and
-    robosuite's `MjSim.free` runs one per closed env on top of the automatic ones: 3 s of a
-    30 s, 20-trial job (docs/measurements.md). Objects made inside the block are collected as
-    usual; nothing the rollouts compute depends on when a collection runs. A caller that froze
-    the heap itself keeps its freeze (`gc.unfreeze` would undo it): then this does nothing.
-    """
-    if gc.get_freeze_count():
-        yield
-        return
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
 
 
 def make_eval_envs(task_id: str, count: int, policy: ChunkPolicy, randomization: float) -> list[PamaeTask]:
