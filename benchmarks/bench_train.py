@@ -8,9 +8,10 @@
 Runs `pamae.train.run` (what `pamae train` runs) with the scale's settings but --steps steps:
 first pretraining of each backbone the methods need (on --pretrain-demos, holding out no
 episodes when they differ from --demos, as workflow/rules/train.smk does), then fine-tuning of
-each method from it (on --demos with --labels; the first fine-tune of a backbone computes the
-context cache of those stores, the later ones read it). --pretrained EARLIER_OUT skips the
-pretraining and fine-tunes from that earlier run's models and cache instead.
+each method from it (on --demos with --labels; under full fine-tuning every fine-tune decodes
+the stores and runs the backbone per batch; with `backbone: frozen` the first fine-tune of a
+backbone computes the context cache of those stores and the later ones read it). --pretrained
+EARLIER_OUT skips the pretraining and fine-tunes from that earlier run's models and cache instead.
 
 Prints per run the frames/s that train.py itself reports (the step loop, with its validations
 and checkpoints), the frames/s of the steps alone, the milliseconds per step spent in each part

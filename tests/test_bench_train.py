@@ -45,9 +45,9 @@ def test_bench_train_prints_rates_and_breakdown(tmp_path):
         assert float(shown[PARTS.index("forward")][1]) > 0 and float(shown[PARTS.index("backward")][1]) > 0
         assert outside.startswith("  outside the steps: setup "), outside
     assert "decode PNG" in runs["pretrain", "pi0"][4] and "pretrain cache" in runs["pretrain", "pi0"][4]
-    # the first fine-tune decodes its stores (not those of the pretraining) and computes their
-    # context; the second reads the cache files the first wrote
-    first, second = runs["finetune", "pi0"][4], runs["finetune", "pamae_pi0"][4]
-    assert "decode PNG" in first and "compute" in first and "load" not in first, first
-    assert "decode PNG" not in second and "load" in second, second
+    # full fine-tuning: each fine-tune decodes its stores (not those of the pretraining) and runs
+    # the backbone per batch, no context cache
+    for name in ("pi0", "pamae_pi0"):
+        outside = runs["finetune", name][4]
+        assert "decode PNG" in outside and "compute" not in outside and "load" not in outside, outside
     assert torch.load(out / "ft-pamae_pi0" / "model.pt", weights_only=True)["step"] == 4
