@@ -29,23 +29,28 @@ from pamae.models.checkpoint import load_checkpoint, model_from_checkpoint
 from pamae.models.flow import interpolate
 from pamae.models.methods.pamae import PamaeExpert, expert_divergence
 from pamae.models.vla import VLA, load_pretrained
-from pamae.training.context import backbone_digest, cache_file, load_cache
+from pamae.training.context import LiveContext, backbone_digest, cache_file, load_cache
 from pamae.training.streams import stream_seed
 from pamae.validation import ValidationSet, frame_losses
 
 PHASES = 3
 
 
-def contexts_for(model: VLA, data: DemoData, vocab: list[str], cache_dir: Path):
-    """h_t of every frame: the pretraining's cache files when they exist, else the live backbone."""
+def cache_files(model: VLA, data: DemoData, vocab: list[str], cache_dir: Path) -> list[Path]:
+    """The context-cache files of this backbone (a frozen one's) for the stores of `data`."""
     key = backbone_digest(model, vocab)
-    files = [cache_file(cache_dir, key, store_fingerprint(Path(s.root))) for s in data.sources]
+    return [cache_file(cache_dir, key, store_fingerprint(Path(s.root))) for s in data.sources]
+
+
+def contexts_for(model: VLA, data: DemoData, dataset: FrameDataset, normalizer, files: list[Path]):
+    """h_t of every frame: the cache files when they exist (a frozen-backbone fine-tune), else
+    the model's own backbone, run live (a fully fine-tuned model; `data` then holds the images)."""
     if all(f.exists() for f in files):
         parts = [load_cache(f, s.stop - s.start) for f, s in zip(files, data.sources, strict=True)]
         context = torch.cat([p.context for p in parts])
         mask = torch.cat([p.mask for p in parts])
         return lambda index: (context[index], mask[index])
-    raise FileNotFoundError(f"no context cache for these stores under {cache_dir}; run a fine-tune first")
+    return LiveContext(model, dataset, normalizer)
 
 
 def forced_set(phase: int, experts: int, k: int) -> list[int]:
@@ -96,14 +101,17 @@ def main() -> None:
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.policy)
     model, normalizer, tokenizer = model_from_checkpoint(ckpt)
+    cache_dir = args.context_cache or Path(ckpt["init"]).parent / "context_cache"
     data = DemoData(args.demos, args.labels)
+    files = cache_files(model, data, ckpt["vocab"], cache_dir)
+    if not all(f.exists() for f in files):  # the backbone runs live: it needs the images
+        data = DemoData(args.demos, args.labels, load_images=True)
     held = data.holdout(args.holdout_episodes)
     dataset = FrameDataset(
         data, WordTokenizer(ckpt["vocab"]), model.cfg.horizon, model.cfg.max_tokens, ckpt["t95"]
     )
     vset = ValidationSet.build(dataset, held)
-    cache_dir = args.context_cache or Path(ckpt["init"]).parent / "context_cache"
-    contexts = contexts_for(model, data, ckpt["vocab"], cache_dir)
+    contexts = contexts_for(model, data, dataset, normalizer, files)
     phases = data.phase[vset.index]
     rows = [("fine-tuned", measure(model, dataset, vset, contexts, normalizer, phases))]
     if args.init is not None:  # the same model at step 0: upcycled from the pretrained dense expert
@@ -113,7 +121,11 @@ def main() -> None:
         load_pretrained(start, load_checkpoint(args.init)["model"], generator)
         start.phi_mean.copy_(model.phi_mean)
         start.phi_std.copy_(model.phi_std)
-        rows.insert(0, ("upcycled start", measure(start, dataset, vset, contexts, normalizer, phases)))
+        # its own (pretrained) backbone's context where the fine-tune trained the backbone
+        start_contexts = (
+            LiveContext(start, dataset, normalizer) if isinstance(contexts, LiveContext) else contexts
+        )
+        rows.insert(0, ("upcycled start", measure(start, dataset, vset, start_contexts, normalizer, phases)))
     shares = [round(float((phases == y).float().mean()), 3) for y in range(PHASES)]
     print(f"{len(vset)} held-out frames; phase shares {shares}")
     print(
