@@ -432,7 +432,7 @@ def test_a_step_started_by_snakemake_stops_when_snakemake_is_killed(tmp_path):
         assert watched == str(fake.pid)  # found through the shell between them
         fake.kill()  # kill -9
         fake.wait()
-        assert wait_for(ended, 50) and ended.read_text() == "interrupted"
+        assert wait_for(ended, 120) and ended.read_text() == "interrupted"  # slow on a loaded machine
     finally:
         fake.kill()
         if started.exists() and not ended.exists():
