@@ -126,29 +126,16 @@ def train_run(
     world: World,
 ) -> None:
     """Train, the main process holding the locks of OUT (and --work-dir) throughout, so a
-    second writer of OUT is refused before it removes or stages anything."""
-    with run_locks(args) if world.main else nullcontext():
-        locked_train_run(args, config, scale, method, train, device, dtype, world)
-
-
-def locked_train_run(
-    args: argparse.Namespace,
-    config: dict,
-    scale: str,
-    method: MethodConfig,
-    train: dict,
-    device: torch.device,
-    dtype: torch.dtype | None,
-    world: World,
-) -> None:
-    """One run of either stage; a run that fails leaves its checkpoint or nothing (failures)."""
+    second writer of OUT is refused before it removes or stages anything; a run that fails
+    leaves its checkpoint or nothing (failures)."""
     unfinished = UnfinishedRun()
-    try:
-        _train_run(args, config, scale, method, train, device, dtype, world, unfinished)
-    except BaseException as err:
-        if world.main:
-            unfinished.discard(err)
-        raise
+    with run_locks(args) if world.main else nullcontext():
+        try:
+            _train_run(args, config, scale, method, train, device, dtype, world, unfinished)
+        except BaseException as err:
+            if world.main:
+                unfinished.discard(err)
+            raise
 
 
 def _train_run(
