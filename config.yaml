@@ -249,8 +249,9 @@ report:
     pamae_pi0_no_route: "-R"
     pamae_pi0_no_phase: "-P"
     pamae_pi0: Full
-  # Table I's reference rows, below the methods and marked as references (pamae.references), on
-  # the methods' own trial states: what "competent" means on a task (docs/references.md)
+  # Table I's reference rows, below the methods and marked as references
+  # (pamae.evaluation.references), on the methods' own trial states: what "competent" means on a
+  # task (docs/references.md)
   references:
     expert: Scripted expert
     replay: Blind replay of a demo

@@ -3,7 +3,7 @@
     python benchmarks/bench_eval.py --policy results/cpu/methods/pamae_pi0/seed0/train/model.pt \
         [--task shelf_insert] [--trials 20] [--execute 8] [--randomization 0.1] [--max-steps N]
 
-In one run on one machine, the same `pamae.eval.evaluate` job (same trials, same policy):
+In one run on one machine, the same `pamae.evaluation.engine.evaluate` job (same trials, same policy):
 
 - before: trials one at a time (`batch=1`), robosuite's own per-substep control and every
   robosuite observable sampled at every substep, which is what the code before the lean path did
@@ -36,9 +36,9 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
-import pamae.eval
-from pamae.config import load_config
-from pamae.eval import evaluate
+import pamae.evaluation.eval
+from pamae.common.config import load_config
+from pamae.evaluation.engine import evaluate
 from pamae.models.policy import Policy, load_policy
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.lean_control import robosuite_control
@@ -51,24 +51,26 @@ EVAL_SEED_START = CONFIG["eval_seed_start"]
 @contextmanager
 def before_issue_14():
     """robosuite's control path and observables on, in every env built and stepped inside."""
-    make_env = pamae.eval.make_env
-    pamae.eval.make_env = lambda *args, **kwargs: make_env(*args, **{**kwargs, "observations": True})
+    make_env = pamae.evaluation.engine.make_env
+    pamae.evaluation.engine.make_env = lambda *args, **kwargs: make_env(
+        *args, **{**kwargs, "observations": True}
+    )
     try:
         with robosuite_control():
             yield
     finally:
-        pamae.eval.make_env = make_env
+        pamae.evaluation.engine.make_env = make_env
 
 
 @contextmanager
 def robosuite_rendering():
     """Evaluation's rendering before the shared renderer, in every job run inside."""
-    make_eval_envs, render_cameras = pamae.eval.make_eval_envs, PamaeTask.render_cameras
+    make_eval_envs, render_cameras = pamae.evaluation.engine.make_eval_envs, PamaeTask.render_cameras
 
     def own_and_borrowed(task_id: str, count: int, policy, randomization: float) -> list[PamaeTask]:
         envs = []
         for index in range(count):
-            env = pamae.eval.make_env(
+            env = pamae.evaluation.engine.make_env(
                 task_id, has_offscreen_renderer=policy.needs_images and index == 0,
                 camera_size=int(policy.image_size), randomization=randomization, observations=False,
             )  # fmt: skip
@@ -77,12 +79,12 @@ def robosuite_rendering():
             envs.append(env)
         return envs
 
-    pamae.eval.make_eval_envs = own_and_borrowed
+    pamae.evaluation.engine.make_eval_envs = own_and_borrowed
     PamaeTask.render_cameras = PamaeTask.robosuite_camera_images
     try:
         yield
     finally:
-        pamae.eval.make_eval_envs, PamaeTask.render_cameras = make_eval_envs, render_cameras
+        pamae.evaluation.engine.make_eval_envs, PamaeTask.render_cameras = make_eval_envs, render_cameras
 
 
 @contextmanager
@@ -92,7 +94,7 @@ def timed(seconds: dict[str, float]):
     patched += [(PamaeTask, "robosuite_camera_images", "rendering")]
     patched += [
         (Policy, "predict_chunks", "policy inference"),
-        (pamae.eval, "make_eval_envs", "env building"),
+        (pamae.evaluation.eval, "make_eval_envs", "env building"),
     ]
     originals, running = [], set()
     for owner, name, label in patched:
@@ -134,7 +136,7 @@ def job(policy, args, batch: int) -> tuple[float, object, dict[str, float]]:
 
 def zero_action_seconds(policy, args, steps_per_trial: list[int]) -> float:
     """Step the job's envs (built as evaluation builds them) through the same step counts."""
-    envs = pamae.eval.make_eval_envs(args.task, 1, policy, args.randomization)
+    envs = pamae.evaluation.engine.make_eval_envs(args.task, 1, policy, args.randomization)
     action = np.zeros(7)
     started = time.perf_counter()
     for trial, steps in enumerate(steps_per_trial):

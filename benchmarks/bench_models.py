@@ -19,10 +19,10 @@ import time
 
 import torch
 
-from pamae.config import load_config
-from pamae.features import PHI_DIM
-from pamae.models.config import ACTION_DIM, NUM_PHASES, REPORTED_BACKBONES, STATE_DIM, ModelConfig
+from pamae.common.config import load_config
+from pamae.common.features import PHI_DIM
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ACTION_DIM, NUM_PHASES, REPORTED_BACKBONES, STATE_DIM, ModelConfig
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 from pamae.training.context import ContextCache

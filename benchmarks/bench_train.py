@@ -5,7 +5,7 @@
         --out /tmp/trainbench [--scale cpu] [--steps 200] [--methods pi0 pamae_pi0] [--threads 1] \
         [--cprofile 25] [--pretrained EARLIER_OUT]
 
-Runs `pamae.train.run` (what `pamae train` runs) with the scale's settings but --steps steps:
+Runs `pamae.training.train.run` (what `pamae train` runs) with the scale's settings but --steps steps:
 first pretraining of each backbone the methods need (on --pretrain-demos, holding out no
 episodes when they differ from --demos, as workflow/rules/train.smk does), then fine-tuning of
 each method from it (on --demos with --labels; under full fine-tuning every fine-tune decodes
@@ -43,11 +43,11 @@ import torch.optim.optimizer as optimizer_hooks
 import yaml
 
 import pamae.data.dataset as dataset_module
-import pamae.train as train
 import pamae.training.context as context_module
 import pamae.training.loop as loop
 import pamae.training.setup as setup_module
-from pamae.config import DEFAULT_CONFIG, load_config
+import pamae.training.train as train
+from pamae.common.config import DEFAULT_CONFIG, load_config
 from pamae.models.methods import MethodConfig
 
 RATE = re.compile(r"^(pretrain|finetune) \S+: ([0-9.]+) frames/s$", re.MULTILINE)

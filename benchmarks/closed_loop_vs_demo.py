@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from pamae.data.store import read_store
-from pamae.eval import run_episode
+from pamae.evaluation.engine import run_episode
 from pamae.models.policy import load_policy
 from pamae.tasks import make_env
 

@@ -20,9 +20,9 @@ makes them) and write beside it, never into the workflow's own outputs:
                 pretraining at --pretrain-steps, fine-tuning as the scale says): validation
                 L_fm, and with --evaluate success on seed 0's trial states.
 A step whose output exists is skipped, so a killed study resumes. `compare` prints success per
-task with the paired difference (`pamae.claims.paired_comparison`), the difference of the
+task with the paired difference (`pamae.reporting.claims.paired_comparison`), the difference of the
 privileged and the reported backbone's PAMAE gains on the trials they share
-(`pamae.claims.paired_interaction`), and validation L_fm.
+(`pamae.reporting.claims.paired_interaction`), and validation L_fm.
 """
 
 from __future__ import annotations
@@ -36,9 +36,9 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from pamae.claims import Comparison, Interaction, paired_comparison, paired_interaction
-from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.common.config import DEFAULT_CONFIG, load_config
 from pamae.models.checkpoint import load_checkpoint
+from pamae.reporting.claims import Comparison, Interaction, paired_comparison, paired_interaction
 
 PRIVILEGED = ("pi0_privileged", "pamae_pi0_privileged")
 PI05_STUDY = ("pi0", "pi05", "pi05_zscore_actions", "pi05_state_expert", "pi05_fused_time")

@@ -31,7 +31,7 @@ from pamae.models.methods.pamae import PamaeExpert, expert_divergence
 from pamae.models.vla import VLA, load_pretrained
 from pamae.training.context import LiveContext, backbone_digest, cache_file, load_cache
 from pamae.training.streams import stream_seed
-from pamae.validation import ValidationSet, frame_losses
+from pamae.training.validation import ValidationSet, frame_losses
 
 PHASES = 3
 

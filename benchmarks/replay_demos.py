@@ -8,7 +8,7 @@ policy that fails them fails at reproducing the demonstrated motion (closed-loop
 not at adapting to the scene. Each of the first `--replays` demos of a task is replayed on the
 trial states of evaluation seed 0 (`--eval-seed-start`, `--trials`, as `pamae eval` draws them)
 in an env built with the store's own arguments; after its last action the arm holds still with
-the last gripper command until the task's time limit (pamae.references.replay_episode, which
+the last gripper command until the task's time limit (pamae.evaluation.references.replay_episode, which
 the report's blind-replay reference rows run too). No rendering, one CPU thread.
 """
 
@@ -21,8 +21,8 @@ import numpy as np
 
 import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
 from pamae.data.store import read_store
-from pamae.references import demo_actions, replay_episode
-from pamae.sim import robosuite
+from pamae.evaluation.references import demo_actions, replay_episode
+from pamae.tasks.sim import robosuite
 
 
 def replay_task(store_dir: Path, replays: int, eval_seeds: list[int]) -> np.ndarray:

@@ -4,7 +4,7 @@
         --policy pi0=results/cpu/methods/pi0/seed0/train/model.pt \
         --policy pamae_pi0=results/cpu/methods/pamae_pi0/seed0/train/model.pt [--trials 50] [--seed 0]
 
-Runs the evaluation's own trials (`pamae.eval.run_episodes`, the env seeds of `pamae eval
+Runs the evaluation's own trials (`pamae.evaluation.engine.run_episodes`, the env seeds of `pamae eval
 --seed S --trials N`, the scale's execute and randomization) and records, per trial, the
 furthest of the task's sub-goals (`reward_stages()`, in the expert's order; docs/tasks.md names
 them) that was ever reached during the episode: where a policy that fails stops. For Lid-Open
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pamae.config import DEFAULT_CONFIG, load_config, scale_settings
-from pamae.eval import make_eval_envs, run_episodes
+from pamae.common.config import DEFAULT_CONFIG, load_config, scale_settings
+from pamae.evaluation.engine import make_eval_envs, run_episodes
 from pamae.models.policy import load_policy
 from pamae.tasks.base import PamaeTask
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pamae.metrics import stratified_bootstrap
+from pamae.reporting.metrics import stratified_bootstrap
 
 RESAMPLES = 4000
 

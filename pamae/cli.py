@@ -3,7 +3,7 @@
 Each step lives in its own module exposing `add_arguments(parser)` and `run(args)`; the module
 is imported only when its subcommand runs, so `pamae label` does not pay for importing torch.
 Every step takes `--config FILE --scale NAME` and reads its settings from that config
-(pamae.config.add_config_arguments / step_config); its other flags are the job's own (task,
+(pamae.common.settings.add_config_arguments / step_config); its other flags are the job's own (task,
 method, seed, paths) or override one setting each.
 
 A step started by Snakemake stops when Snakemake is gone (killed, say, with kill -9), instead
@@ -32,17 +32,29 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("pamae.data.render", "render camera images for every frame of a demo store"),
     "label": ("pamae.data.labels", "rule-based phase labels for a demo store"),
     "env-state": ("pamae.data.env_state", "privileged object state of every frame (diagnostics only)"),
-    "data-summary": ("pamae.data.summary", "per-task table of demos and phase labels"),
+    "data-summary": ("pamae.data.demo_summary", "per-task table of demos and phase labels"),
     "contact-sheet": ("pamae.data.contact_sheet", "figure of key frames of one demo per task"),
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),
-    "train": ("pamae.train", "pretrain a backbone or fine-tune a method"),
-    "eval": ("pamae.eval", "seeded closed-loop rollouts of a trained policy on one task"),
-    "reference": ("pamae.references", "scripted expert or blind demo replay on the methods' trial states"),
-    "video": ("pamae.video", "MP4 of one evaluation trial, replayed exactly, with phase and expert labels"),
-    "method-summary": ("pamae.summarize", "one method's success per task with Wilson intervals"),
-    "figures": ("pamae.figures", "success, expert-usage and training-curve figures"),
-    "report": ("pamae.report", "tables, routing analysis and the comparison with the paper"),
-    "validation-report": ("pamae.validation_report", "held-out validation L_fm per method and task"),
+    "train": ("pamae.training.train", "pretrain a backbone or fine-tune a method"),
+    "eval": ("pamae.evaluation.eval", "seeded closed-loop rollouts of a trained policy on one task"),
+    "reference": (
+        "pamae.evaluation.references",
+        "scripted expert or blind demo replay on the methods' trial states",
+    ),
+    "video": (
+        "pamae.evaluation.video",
+        "MP4 of one evaluation trial, replayed exactly, with phase and expert labels",
+    ),
+    "method-summary": (
+        "pamae.reporting.method_summary",
+        "one method's success per task with Wilson intervals",
+    ),
+    "figures": ("pamae.reporting.figures", "success, expert-usage and training-curve figures"),
+    "report": ("pamae.reporting.report", "tables, routing analysis and the comparison with the paper"),
+    "validation-report": (
+        "pamae.reporting.validation_report",
+        "held-out validation L_fm per method and task",
+    ),
 }
 
 # errors a user can fix from the message alone: print it, no traceback

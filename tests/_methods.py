@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pamae.config import DEFAULT_CONFIG, load_config
+from pamae.common.config import DEFAULT_CONFIG, load_config
 from pamae.models.methods import MethodConfig
 
 EXAMPLE = {"dense": "pi0", "labeled": "pi0_labeled", "progress": "progressvla", "pamae": "pamae_pi0"}

@@ -12,10 +12,10 @@ import pandas as pd
 import yaml
 from PIL import Image
 
-from pamae.config import DEFAULT_CONFIG
+from pamae.common.config import DEFAULT_CONFIG
 from pamae.data.labels import write_labels
-from pamae.data.store import write_store
-from pamae.models.config import STATE_DIM, ModelConfig
+from pamae.data.store_write import write_store
+from pamae.models.model_config import STATE_DIM, ModelConfig
 
 # the tiny model shared by the model tests: every size at its smallest useful value
 TINY_MODEL = ModelConfig(
@@ -126,7 +126,7 @@ def tiny_config(
 
 def train_args(config, stage, method, out, demos, labels=None, init=None, *extra) -> argparse.Namespace:
     """`pamae train` arguments as the CLI would parse them."""
-    import pamae.train as train
+    import pamae.training.train as train
 
     argv = ["--config", str(config), "--stage", stage, "--method", method, "--out", str(out)]
     argv += ["--demos", *map(str, demos)]
@@ -140,8 +140,8 @@ def train_args(config, stage, method, out, demos, labels=None, init=None, *extra
 
 
 def run_train(*args, **kwargs) -> None:
-    """`pamae train` in this process (so tests can monkeypatch pamae.train)."""
-    import pamae.train as train
+    """`pamae train` in this process (so tests can monkeypatch pamae.training.train)."""
+    import pamae.training.train as train
 
     train.run(train_args(*args, **kwargs))
 

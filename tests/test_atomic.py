@@ -1,11 +1,11 @@
-"""pamae.atomic: what a published output looks like (permissions), and `shared` writers."""
+"""pamae.common.atomic: what a published output looks like (permissions), and `shared` writers."""
 
 from __future__ import annotations
 
 import os
 import stat
 
-from pamae.atomic import atomic_directory, atomic_file
+from pamae.common.atomic import atomic_directory, atomic_file
 
 
 def mode(path) -> int:

@@ -13,10 +13,10 @@ from types import SimpleNamespace
 import pytest
 import yaml
 
-import pamae.eval as pamae_eval
-import pamae.train as pamae_train
+import pamae.evaluation.eval as pamae_eval
+import pamae.training.train as pamae_train
 from pamae.cli import main
-from pamae.config import DEFAULT_CONFIG, ConfigError, validate_config
+from pamae.common.config import DEFAULT_CONFIG, ConfigError, validate_config
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -291,7 +291,8 @@ def test_eval_values_are_checked_like_the_config(tmp_path, capsys, no_rollouts, 
 def test_a_flag_is_held_to_the_rules_of_its_own_key_only(tmp_path, capsys):
     """`collect --episodes 1` is a fine collection, though validation_episodes (6 at the cpu
     scale) could not be held out of a split of 1 demo: a rule of another step's settings."""
-    from pamae.config import Setting, check_flags, load_config
+    from pamae.common.config import load_config
+    from pamae.common.settings import Setting, check_flags
 
     config = load_config(DEFAULT_CONFIG, "cpu")
     episodes = Setting("scale.data.demos_per_task", int, "")

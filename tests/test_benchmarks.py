@@ -14,12 +14,12 @@ import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
-from pamae.config import load_config
+from pamae.common.config import load_config
 from pamae.data.collect import collect
 from pamae.data.render import render_store
 from pamae.data.store import read_store
-from pamae.models.config import REPORTED_BACKBONES, ModelConfig
 from pamae.models.methods import KINDS, MethodConfig
+from pamae.models.model_config import REPORTED_BACKBONES, ModelConfig
 
 torch.set_num_threads(1)
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"

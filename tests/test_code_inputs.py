@@ -1,4 +1,4 @@
-"""pamae.code_inputs: the import closure that every rule declares as its code inputs."""
+"""pamae.common.code_inputs: the import closure that every rule declares as its code inputs."""
 
 import re
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 from test_workflow import planned_jobs, snakemake
 
 from pamae.cli import COMMANDS
-from pamae.code_inputs import code_inputs
+from pamae.common.code_inputs import code_inputs
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -67,7 +67,10 @@ PROBE = (
 )
 
 
-@pytest.mark.parametrize("module", ["pamae.train", "pamae.eval", "pamae.data.collect", "pamae.video"])
+@pytest.mark.parametrize(
+    "module",
+    ["pamae.training.train", "pamae.evaluation.eval", "pamae.data.collect", "pamae.evaluation.video"],
+)
 def test_closure_covers_every_pamae_module_an_import_loads(module):
     result = subprocess.run(
         [sys.executable, "-c", PROBE, module], cwd=REPO, capture_output=True, text=True, timeout=300

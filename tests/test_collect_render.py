@@ -10,8 +10,8 @@ from pamae.data.collect import collect
 from pamae.data.env_state import read_env_state
 from pamae.data.render import decode_png, render_store, restore_episode
 from pamae.data.store import DATA_FILE, IMAGE_KEYS, read_store
-from pamae.models.config import ENV_STATE_DIM, STATE_DIM
-from pamae.sim import robosuite
+from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM
+from pamae.tasks.sim import robosuite
 
 TASK = "table_cleaning"
 # max |qpos| difference (m / rad) between a replay and the recording over whole episodes; the

@@ -7,7 +7,7 @@ import sys
 import pytest
 import yaml
 
-from pamae.config import DEFAULT_CONFIG, ConfigError, load_config, scale_settings, validate_config
+from pamae.common.config import DEFAULT_CONFIG, ConfigError, load_config, scale_settings, validate_config
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_missing_file_is_named(tmp_path):
 
 
 def test_positive_control_reuses_a_trained_method(config):
-    from pamae.controls import action_noise, policy_method, trained_methods
+    from pamae.common.controls import action_noise, policy_method, trained_methods
 
     entry = config["methods"]["pi0_noisy"]
     assert entry["kind"] == "control" and entry["of"] == "pi0" and entry["action_noise"] > 0
@@ -239,12 +239,12 @@ def test_videos_must_name_methods(config):
 
 
 def test_the_config_module_loads_jsonschema_without_the_slow_iri_checker():
-    """pamae.config keeps rfc3987_syntax (a grammar built at import: 2 s a process) out of
+    """pamae.common.config keeps rfc3987_syntax (a grammar built at import: 2 s a process) out of
     jsonschema's import, and leaves it importable afterwards."""
     code = (
-        "import sys, pamae.config\n"
+        "import sys, pamae.common.config\n"
         "assert 'rfc3987_syntax' not in sys.modules, 'rfc3987_syntax was imported'\n"
-        "pamae.config.load_config()\n"
+        "pamae.common.config.load_config()\n"
         "import importlib.util\n"
         "if importlib.util.find_spec('rfc3987_syntax'):\n"
         "    import rfc3987_syntax\n"
@@ -261,7 +261,7 @@ def test_the_config_module_loads_jsonschema_without_the_slow_iri_checker():
 def test_pretraining_reads_no_finetuning_setting(config):
     """The issue's probe: the pretrain rule's params held the whole train block, so changing
     scales.smoke.train.finetune.lr reran pretraining."""
-    from pamae.config import settings_for
+    from pamae.common.step_reads import settings_for
 
     loaded = load_config(DEFAULT_CONFIG, "smoke")
     before = settings_for("pretrain", loaded, "smoke")
@@ -279,7 +279,7 @@ def test_pretraining_reads_no_finetuning_setting(config):
 
 
 def test_settings_for_names_each_key_as_config_yaml_writes_it(config):
-    from pamae.config import settings_for
+    from pamae.common.step_reads import settings_for
 
     loaded = load_config(DEFAULT_CONFIG, "cpu")
     assert settings_for("collect", loaded, "cpu", split="pretrain") == {
@@ -302,15 +302,15 @@ def test_settings_for_names_each_key_as_config_yaml_writes_it(config):
     [
         ("render", "pamae.data.render"),
         ("label", "pamae.data.labels"),
-        ("evaluate", "pamae.eval"),
-        ("video", "pamae.video"),
+        ("evaluate", "pamae.evaluation.eval"),
+        ("video", "pamae.evaluation.video"),
     ],
 )
 def test_a_step_reads_every_setting_its_flags_override(step, module):
     """Each Setting a step's flags override is among the settings its rule's params hold."""
     import importlib
 
-    from pamae.config import settings_for
+    from pamae.common.step_reads import settings_for
 
     loaded = load_config(DEFAULT_CONFIG, "smoke")
     module = importlib.import_module(module)
@@ -322,7 +322,7 @@ def test_a_step_reads_every_setting_its_flags_override(step, module):
 
 
 def test_collect_reads_every_setting_of_its_split():
-    from pamae.config import settings_for
+    from pamae.common.step_reads import settings_for
     from pamae.data.collect import MAX_ATTEMPTS_FACTOR, SPLITS, split_settings
 
     loaded = load_config(DEFAULT_CONFIG, "smoke")
@@ -336,7 +336,8 @@ def test_every_workflow_rule_has_its_settings():
     """Every rule of workflow/rules/*.smk but the targets names the step it runs in STEP_READS."""
     import re
 
-    from pamae.config import REPO_ROOT, STEP_READS
+    from pamae.common.config import REPO_ROOT
+    from pamae.common.step_reads import STEP_READS
 
     rules = set()
     for path in (REPO_ROOT / "workflow" / "rules").glob("*.smk"):

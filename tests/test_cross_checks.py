@@ -14,7 +14,8 @@ from _policy_data import run_train, tiny_config
 
 from pamae.data.dataset import DemoData, store_fingerprint
 from pamae.data.labels import FINGERPRINT_KEY, demos_fingerprint, write_labels
-from pamae.data.store import DATA_FILE, StoreError, check_frame_values, read_store, write_store
+from pamae.data.store import DATA_FILE, StoreError, check_frame_values, read_store
+from pamae.data.store_write import write_store
 from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint
 from pamae.models.policy import load_policy
 
@@ -216,7 +217,7 @@ def test_the_value_check_is_vectorized_on_a_realistic_store_size():
 
 
 def eval_args(policy, out_dir, *extra):
-    from pamae.eval import add_arguments
+    from pamae.evaluation.eval import add_arguments
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
@@ -228,7 +229,7 @@ def eval_args(policy, out_dir, *extra):
 
 
 def test_eval_refuses_a_checkpoint_named_as_another_method_and_an_existing_out(pretrain_run, tmp_path):
-    from pamae.eval import run
+    from pamae.evaluation.eval import run
 
     model = pretrain_run[1]
     with pytest.raises(ValueError, match="--method pamae_pi0: .* is a pi0 checkpoint"):
@@ -244,12 +245,12 @@ def test_eval_refuses_a_checkpoint_named_as_another_method_and_an_existing_out(p
 
 def test_a_missing_key_names_itself_and_where_it_was_read(capsys, monkeypatch):
     import pamae.cli
-    import pamae.data.summary
+    import pamae.data.demo_summary
 
     def lacks_method(args):
         return {}["method"]
 
-    monkeypatch.setattr(pamae.data.summary, "run", lacks_method)
+    monkeypatch.setattr(pamae.data.demo_summary, "run", lacks_method)
     argv = ["data-summary", "--demos", "d", "--labels", "l", "--out", "o.csv", "--scale", "smoke"]
     assert pamae.cli.main(argv) == 1
     err = capsys.readouterr().err

@@ -8,11 +8,12 @@ import pytest
 import torch
 from PIL import Image
 
+from pamae.common.features import episode_phi
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.data.labels import write_labels
-from pamae.data.store import read_store, write_store
+from pamae.data.store import read_store
+from pamae.data.store_write import write_store
 from pamae.data.tokenizer import WordTokenizer
-from pamae.features import episode_phi
 
 torch.set_num_threads(1)
 

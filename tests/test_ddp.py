@@ -1,4 +1,4 @@
-"""Data-parallel training under torchrun with the gloo backend on CPU (pamae.distributed).
+"""Data-parallel training under torchrun with the gloo backend on CPU (pamae.common.distributed).
 
 Two processes, each on half of every batch, must take the steps one process takes on the
 whole batch. Not bitwise: the processes' gradients are summed in another order (and PAMAE's

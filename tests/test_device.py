@@ -1,4 +1,4 @@
-"""Device and precision selection (pamae.device): what auto picks, clear errors, and the bf16
+"""Device and precision selection (pamae.common.device): what auto picks, clear errors, and the bf16
 autocast path, which runs on the CPU too (torch's CPU autocast), so it is exercised here."""
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
-from pamae.device import resolve_device, resolve_precision, to_device
+from pamae.common.device import resolve_device, resolve_precision, to_device
 from pamae.models.policy import load_policy
 
 torch.set_num_threads(1)

@@ -8,12 +8,12 @@ import torch
 import yaml
 from _policy_data import TINY_MODEL, make_stores, run_train, tiny_config
 
-from pamae.config import SCHEMA_FILE
+from pamae.common.config import SCHEMA_FILE
 from pamae.data.env_state import ENV_STATE_KEY, read_env_state, write_env_state
 from pamae.data.store import read_store
 from pamae.models.checkpoint import load_checkpoint
-from pamae.models.config import ENV_STATE_DIM, STATE_DIM, VARIANTS
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM, VARIANTS
 from pamae.models.normalize import Normalizer
 from pamae.models.policy import load_policy
 from pamae.models.vla import VLA

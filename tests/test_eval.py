@@ -11,11 +11,12 @@ import pytest
 import yaml
 from _policy_data import tiny_checkpoints
 
-import pamae.eval
-from pamae.config import DEFAULT_CONFIG
-from pamae.controls import NOISE_STREAM
-from pamae.eval import PolicyError, add_arguments, chunk_rows, evaluate, run, run_episode
-from pamae.models.config import STATE_DIM
+import pamae.evaluation.eval
+from pamae.common.config import DEFAULT_CONFIG
+from pamae.common.controls import NOISE_STREAM
+from pamae.evaluation.engine import PolicyError, chunk_rows, evaluate, run_episode
+from pamae.evaluation.eval import add_arguments, run
+from pamae.models.model_config import STATE_DIM
 from pamae.models.policy import load_policy
 from pamae.tasks import get_task, make_env
 
@@ -198,7 +199,7 @@ def test_bad_arguments_are_named():
 def executed(monkeypatch):
     """The actions evaluate() sends to env.step, one list per episode."""
     episodes: list[list[np.ndarray]] = []
-    real_make_env = pamae.eval.make_env
+    real_make_env = pamae.evaluation.engine.make_env
 
     def make_env(*args, **kwargs):
         env = real_make_env(*args, **kwargs)
@@ -217,7 +218,7 @@ def executed(monkeypatch):
         env.reset_episode, env.step = record_reset, record_step
         return env
 
-    monkeypatch.setattr(pamae.eval, "make_env", make_env)
+    monkeypatch.setattr(pamae.evaluation.engine, "make_env", make_env)
     return episodes
 
 
@@ -333,7 +334,7 @@ def evaluated_with(tmp_path, monkeypatch, *extra: str) -> tuple[dict, pd.DataFra
         received.update(inspect.signature(evaluate).bind(*args, **kwargs).arguments)
         return evaluate(*args, **{**kwargs, "max_steps": 4})
 
-    monkeypatch.setattr(pamae.eval, "evaluate", spy)
+    monkeypatch.setattr(pamae.evaluation.eval, "evaluate", spy)
     (tmp_path / "model.pt").write_bytes(b"")
     argv = [f"--policy={tmp_path / 'model.pt'}", "--task", TASK, "--seed", "0", "--method", "pi0_noisy"]
     argv += ["--out", str(tmp_path / "e.parquet"), "--routing-out", str(tmp_path / "r.parquet"), *extra]

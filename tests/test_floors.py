@@ -11,47 +11,16 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "pamae"
 
-# lowest first; a module's floor is that of the longest prefix that names it
-FLOORS: list[tuple[str, ...]] = [
-    # ground: robot-side features, atomic writes, config, devices: no pamae imports above
-    (
-        "pamae",
-        "pamae.features",
-        "pamae.atomic",
-        "pamae.config",
-        "pamae.controls",
-        "pamae.device",
-        "pamae.distributed",
-        "pamae.code_inputs",
-        "pamae.cli",
-        "pamae.__main__",
-    ),
-    ("pamae.sim", "pamae.physics", "pamae.tasks"),  # the simulated tasks
-    ("pamae.data",),  # demos, images, labels, stores
-    # models: building blocks, then the method kinds, then what composes them
-    (
-        "pamae.models.config",
-        "pamae.models.layers",
-        "pamae.models.flow",
-        "pamae.models.normalize",
-        "pamae.models.backbone",
-        "pamae.models.expert",
-    ),
-    ("pamae.models.methods",),
-    ("pamae.models",),
-    ("pamae.validation", "pamae.training", "pamae.train"),  # training
-    # evaluation and reports
-    (
-        "pamae.eval",
-        "pamae.references",
-        "pamae.video",
-        "pamae.metrics",
-        "pamae.claims",
-        "pamae.report",
-        "pamae.summarize",
-        "pamae.figures",
-        "pamae.validation_report",
-    ),
+# lowest first, one package each; a module's floor is that of the longest prefix that names it
+FLOORS: list[str] = [
+    "pamae.common",  # ground: robot-side features, atomic writes, config, devices
+    "pamae.tasks",  # the simulated tasks and the simulator glue
+    "pamae.data",  # demos, images, phase labels, stores
+    "pamae.models",  # the policy, its backbones and the method kinds
+    "pamae.training",  # pretraining and fine-tuning, validation L_fm
+    "pamae.evaluation",  # closed-loop rollouts, references, videos
+    "pamae.reporting",  # metrics, claims, tables, figures
+    "pamae",  # the command line (pamae.cli), above every step it runs
 ]
 
 
@@ -62,10 +31,9 @@ def module_name(path: Path) -> str:
 
 def floor_of(module: str) -> int:
     best, floor = -1, None
-    for level, prefixes in enumerate(FLOORS):
-        for prefix in prefixes:
-            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
-                best, floor = len(prefix), level
+    for level, prefix in enumerate(FLOORS):
+        if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
+            best, floor = len(prefix), level
     assert floor is not None, f"{module} has no floor: add it to FLOORS in {__file__}"
     return floor
 
@@ -93,6 +61,13 @@ def test_no_import_runs_upward():
 
 
 def test_the_floor_table_knows_a_made_up_module():
-    assert floor_of("pamae.models.methods.pamae") == floor_of("pamae.models.methods")
-    assert floor_of("pamae.models.vla") > floor_of("pamae.models.methods") > floor_of("pamae.models.expert")
-    assert floor_of("pamae.features") == 0 < floor_of("pamae.tasks.base") < floor_of("pamae.data.store")
+    assert floor_of("pamae.models.methods.made_up") == floor_of("pamae.models")
+    assert floor_of("pamae.common.made_up") == 0 < floor_of("pamae.tasks.base") < floor_of("pamae.data.store")
+    assert floor_of("pamae.cli") == len(FLOORS) - 1 > floor_of("pamae.reporting.report")
+
+
+def test_only_the_command_line_sits_beside_the_packages():
+    """Every module lives in the package of its floor; pamae/ itself holds only the entry points."""
+    assert sorted(path.name for path in PACKAGE.glob("*.py")) == ["__init__.py", "__main__.py", "cli.py"]
+    packages = {f"pamae.{path.parent.name}" for path in PACKAGE.glob("*/__init__.py")}
+    assert packages == set(FLOORS) - {"pamae"}

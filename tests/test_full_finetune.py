@@ -6,12 +6,12 @@ import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
-from pamae.config import load_config
+from pamae.common.config import load_config
 from pamae.data.collect import collect, collection_env_kwargs
 from pamae.data.store import read_store
 from pamae.models.checkpoint import load_checkpoint
-from pamae.models.config import ModelConfig
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig
 from pamae.models.vla import VLA
 from pamae.tasks import get_task, make_env
 from pamae.tasks.rollout import dart_perturbation, run_expert_episode

@@ -24,11 +24,12 @@ import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
-import pamae.eval as eval_module
+import pamae.evaluation.eval as eval_module
 import pamae.models.policy as policy_module
 import pamae.training.loop as loop
-from pamae import atomic, cli
-from pamae.atomic import (
+from pamae import cli
+from pamae.common import atomic
+from pamae.common.atomic import (
     OutputBusyError,
     atomic_file,
     check_file_outputs,

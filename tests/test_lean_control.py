@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from pamae.sim import panda_osc_config
 from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.lean_control import LeanControl, robosuite_control
+from pamae.tasks.sim import panda_osc_config
 
 
 def expert_states(task: str, seed: int, steps: int) -> tuple[np.ndarray, bool]:

@@ -24,8 +24,8 @@ from pamae.data.store import (
     TASKS_FILE,
     StoreError,
     read_store,
-    write_store,
 )
+from pamae.data.store_write import write_store
 
 # lerobot 0.4.4's own episode columns (lerobot_dataset.py, v30/convert_dataset_v21_to_v30.py)
 LEROBOT_EPISODE_COLUMNS = {

@@ -6,7 +6,6 @@ import pytest
 import torch
 from _methods import method_of
 
-from pamae.metrics import phase_conditioned_dominance_purity
 from pamae.models.methods import MethodConfig
 from pamae.models.methods.pamae import (
     load_balance_loss,
@@ -18,6 +17,7 @@ from pamae.models.methods.pamae import (
 )
 from pamae.models.methods.progress import forward_model_loss, progress_loss
 from pamae.models.methods.schedule import anneal_factor
+from pamae.reporting.metrics import phase_conditioned_dominance_purity
 
 
 def test_phase_priors_for_six_experts():

@@ -13,8 +13,8 @@ from _policy_data import TINY_MODEL
 from torch import nn
 
 import pamae.models.methods as methods
-from pamae.config import DEFAULT_CONFIG, load_config
-from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput
+from pamae.common.config import DEFAULT_CONFIG, load_config
+from pamae.models.action_expert import Conditioning, DenseExpert, ExpertOutput
 from pamae.models.methods import KINDS, TERMS, MethodConfig, MethodKind, PairBatch
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA, load_pretrained
@@ -24,7 +24,7 @@ from pamae.training.objective import finetune_loss
 def test_every_configured_method_has_a_kind_and_round_trips():
     config = load_config(DEFAULT_CONFIG)
     for name, entry in config["methods"].items():
-        if entry["kind"] == "control":  # evaluation-only (pamae.controls)
+        if entry["kind"] == "control":  # evaluation-only (pamae.common.controls)
             continue
         method = MethodConfig.from_config(config, name)
         assert method.spec is KINDS[entry["kind"]]

@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from pamae.metrics import (
+from pamae.reporting.metrics import (
     connor_pairs_needed,
     constant_router_run_length,
     design_discordance,

@@ -6,19 +6,19 @@ import torch
 from _methods import method_of
 from _policy_data import TINY_MODEL
 
-from pamae.config import load_config
+from pamae.common.config import load_config
+from pamae.common.features import episode_phi, gripper_opening, length_t95, phi_step
 from pamae.data.tokenizer import WordTokenizer
-from pamae.features import episode_phi, gripper_opening, length_t95, phi_step
+from pamae.models.action_expert import Conditioning, DenseExpert
 from pamae.models.backbone import Backbone
 from pamae.models.checkpoint import model_from_checkpoint
-from pamae.models.config import STATE_DIM
-from pamae.models.expert import Conditioning, DenseExpert
 from pamae.models.layers import AdaRMSNorm, RMSNorm
 from pamae.models.methods import MethodConfig
 from pamae.models.methods.pamae import PamaeExpert
+from pamae.models.model_config import STATE_DIM
 from pamae.models.normalize import Normalizer, discretize, undiscretize
+from pamae.models.param_counts import summary_rows
 from pamae.models.policy import Policy
-from pamae.models.summary import summary_rows
 from pamae.models.vla import PHI_STD_FLOOR, VLA, fit_phi_standardization, load_pretrained
 
 torch.set_num_threads(1)

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from pamae.atomic import atomic_file, check_replaceable
+from pamae.common.atomic import atomic_file, check_replaceable
 from pamae.data.collect import collect
-from pamae.data.store import atomic_directory, is_store
+from pamae.data.store import is_store
+from pamae.data.store_write import atomic_directory
 
 
 def test_a_file_published_meanwhile_by_another_writer_is_left_as_it_is(tmp_path):

@@ -4,9 +4,9 @@ import pytest
 import torch
 from _policy_data import TINY_MODEL
 
-from pamae.models.config import STATE_DIM
-from pamae.models.expert import Conditioning, DenseExpert
+from pamae.models.action_expert import Conditioning, DenseExpert
 from pamae.models.methods.pamae import PamaeExpert, combine_experts, expert_divergence, top_k_routing
+from pamae.models.model_config import STATE_DIM
 
 torch.set_num_threads(1)
 CFG = TINY_MODEL

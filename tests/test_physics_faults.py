@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from test_eval import FULL, TASK, THRESHOLDS, CrashingPolicy, ZeroPolicy, parse
 
-import pamae.eval
-from pamae.eval import PolicyError, evaluate
-from pamae.physics import physics_fault, warning_counts
+import pamae.evaluation.eval
+from pamae.evaluation.engine import PolicyError, evaluate
+from pamae.tasks.physics import physics_fault, warning_counts
 
 ARM = """<mujoco><worldbody><body><joint name="j" type="hinge"/><geom size=".1" mass="1"/></body>
 </worldbody><actuator><motor joint="j"/></actuator></mujoco>"""
@@ -46,7 +46,7 @@ def faults(monkeypatch):
     """Faults to inject into the envs evaluate() builds: {env seed: (step, what)}, where what is
     "reset" (the reset raises) or a value written into every qvel just before that env step."""
     plan: dict[int, tuple[int, object]] = {}
-    real_make_env = pamae.eval.make_env
+    real_make_env = pamae.evaluation.engine.make_env
 
     def make_env(*args, **kwargs):
         env = real_make_env(*args, **kwargs)
@@ -69,7 +69,7 @@ def faults(monkeypatch):
         env.reset_episode, env.step = faulty_reset, faulty_step
         return env
 
-    monkeypatch.setattr(pamae.eval, "make_env", make_env)
+    monkeypatch.setattr(pamae.evaluation.engine, "make_env", make_env)
     return plan
 
 
@@ -139,5 +139,5 @@ def test_the_eval_command_fails_on_a_policy_exception(tmp_path, monkeypatch):
     with pytest.raises(
         PolicyError, match=rf"eval {TASK} seed 0: policy raised on trial 0 \(env seed 900, step 8\)"
     ):
-        pamae.eval.run(args)
+        pamae.evaluation.eval.run(args)
     assert not args.out.exists()  # no table that looks like a finished evaluation

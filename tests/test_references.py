@@ -12,18 +12,19 @@ import pandas as pd
 import pytest
 
 from pamae.cli import main as pamae_main
-from pamae.config import DEFAULT_CONFIG, REPO_ROOT, load_config
+from pamae.common.config import DEFAULT_CONFIG, REPO_ROOT, load_config
 from pamae.data.collect import collect
 from pamae.data.store import read_store
-from pamae.eval import evaluate, make_eval_envs, run_episodes
-from pamae.references import (
+from pamae.evaluation.engine import evaluate, make_eval_envs, run_episodes
+from pamae.evaluation.references import (
     REFERENCES,
     demo_actions,
     make_reference_env,
     reference_episodes,
     trial_env_seeds,
 )
-from pamae.report import TASK_COLUMNS, Layout, run
+from pamae.reporting.report import run
+from pamae.reporting.tables import TASK_COLUMNS, Layout
 
 TASK = "cup_upright"  # the shortest expert episodes (about 125 steps)
 LOW = 0.1  # task randomization of the cpu scale

@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from pamae.claims import (
+from pamae.common.config import DEFAULT_CONFIG, REPO_ROOT, ConfigError, load_config
+from pamae.reporting.claims import (
     CLAIM_COLUMNS,
     CONTRADICTED,
     EXCLUDED,
@@ -24,9 +25,9 @@ from pamae.claims import (
     paired_interaction,
     verdict,
 )
-from pamae.config import DEFAULT_CONFIG, REPO_ROOT, ConfigError, load_config
-from pamae.metrics import exact_mcnemar_power, normalized_mutual_information
-from pamae.report import TASK_COLUMNS, Layout, run
+from pamae.reporting.metrics import exact_mcnemar_power, normalized_mutual_information
+from pamae.reporting.report import run
+from pamae.reporting.tables import TASK_COLUMNS, Layout
 
 LAYOUT = Layout.from_config(load_config(DEFAULT_CONFIG))
 METHODS = sorted(set(LAYOUT.table1) | set(LAYOUT.table2))

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pamae.sim import load_composite_controller_config, robosuite
 from pamae.tasks import TASK_IDS, get_task, make_env
-from pamae.tasks.base import CAMERAS, staged_progress
+from pamae.tasks.base import CAMERAS
+from pamae.tasks.rewards import staged_progress
+from pamae.tasks.sim import load_composite_controller_config, robosuite
 
 STANDARD = {"has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False}
 PROPRIO_DIM = 50  # robosuite's robot0_proprio-state of a Panda

@@ -15,8 +15,8 @@ from pamae.data.store import (
     STATS_FILE,
     StoreError,
     read_store,
-    write_store,
 )
+from pamae.data.store_write import write_store
 
 
 def synthetic_tables(lengths=(3, 2)):

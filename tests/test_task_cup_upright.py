@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pamae.sim import robosuite  # before anything imports robosuite itself
 from pamae.tasks.cup_upright import (
     CUP_HEIGHT,
     TARGET_MAX_DIST,
@@ -14,6 +13,7 @@ from pamae.tasks.cup_upright import (
     axis_angle_matrix,
 )
 from pamae.tasks.rollout import restore_scene, run_expert_episode
+from pamae.tasks.sim import robosuite  # before anything imports robosuite itself
 
 ZERO_ACTION = np.r_[np.zeros(6), -1.0]
 

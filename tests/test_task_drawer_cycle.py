@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pamae.sim import robosuite  # before anything imports robosuite itself
 from pamae.tasks.drawer_cycle import (
     CUBE_HALF,
     DRAWER_CLOSED_TOL,
@@ -13,6 +12,7 @@ from pamae.tasks.drawer_cycle import (
     DrawerCycleExpert,
 )
 from pamae.tasks.rollout import restore_scene, run_expert_episode
+from pamae.tasks.sim import robosuite  # before anything imports robosuite itself
 
 
 @pytest.fixture(scope="module")

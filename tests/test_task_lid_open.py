@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import pamae.tasks  # noqa: F401  (registers the tasks with robosuite)
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.sim import robosuite
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
 from pamae.tasks import get_task
-from pamae.tasks.expert import servo_action, yaw_down
+from pamae.tasks.demonstrator import servo_action, yaw_down
 from pamae.tasks.lid_open import CUBE_HALF, LID_CLOSED_MAX_ANGLE, TABLE_TOP_Z, LidOpen, LidOpenExpert
 from pamae.tasks.rollout import restore_scene, run_expert_episode
+from pamae.tasks.sim import robosuite
 
 IDLE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, GRIPPER_OPEN])
 

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 import pamae.tasks
-from pamae.features import gripper_opening
-from pamae.models.config import STATE_DIM
-from pamae.sim import SIMULATION_TIMESTEP, macros, robosuite
+from pamae.common.features import gripper_opening
+from pamae.models.model_config import STATE_DIM
 from pamae.tasks.base import HIDDEN_GROUP, SHOWN_GROUP
 from pamae.tasks.rollout import run_expert_episode
+from pamae.tasks.sim import SIMULATION_TIMESTEP, macros, robosuite
 
 
 @pytest.mark.parametrize("task_id", pamae.tasks.TASK_IDS)

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import pamae.tasks  # noqa: F401  (registers the envs with robosuite)
-from pamae.sim import robosuite
 from pamae.tasks.rollout import restore_scene, run_expert_episode
 from pamae.tasks.shelf_insert import (
     BLOCK_HALF,
@@ -16,6 +15,7 @@ from pamae.tasks.shelf_insert import (
     ShelfInsert,
     ShelfInsertExpert,
 )
+from pamae.tasks.sim import robosuite
 
 HOLD_STILL = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 

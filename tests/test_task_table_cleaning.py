@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import pamae.tasks  # noqa: F401  (registers the envs with robosuite)
-from pamae.features import GRIPPER_CLOSE
-from pamae.sim import robosuite
+from pamae.common.features import GRIPPER_CLOSE
 from pamae.tasks import get_task
-from pamae.tasks.expert import servo_action
+from pamae.tasks.demonstrator import servo_action
 from pamae.tasks.rollout import restore_scene, run_expert_episode
+from pamae.tasks.sim import robosuite
 from pamae.tasks.table_cleaning import (
     BIN_FLOOR_TOP,
     BIN_RIM_Z,

@@ -11,13 +11,13 @@ import yaml
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.data.dataset as dataset_module
-import pamae.train
 import pamae.training.loop as loop
-from pamae.config import load_config
+import pamae.training.train
+from pamae.common.config import load_config
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
-from pamae.models.config import STATE_DIM, ModelConfig
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import STATE_DIM, ModelConfig
 from pamae.models.policy import load_policy
 from pamae.models.vla import VLA, load_pretrained
 from pamae.training.context import ContextCache, LiveContext, compute_contexts
@@ -128,7 +128,7 @@ def test_frozen_backbone_finetune_of_each_method_reads_the_pretrain_cache(world,
 
 
 def killed_after_first_checkpoint(monkeypatch, command) -> None:
-    """Run `command` with pamae.train dying (KeyboardInterrupt) right after its first checkpoint."""
+    """Run `command` with pamae.training.train dying (KeyboardInterrupt) right after its first checkpoint."""
     real_save = loop.save_checkpoint
 
     def save_then_die(path, payload):
@@ -429,13 +429,13 @@ def test_a_failed_checkpoint_write_is_reported_and_leaves_no_run(world, monkeypa
 def test_a_nan_learning_rate_stops_and_says_no_checkpoint_exists(world, monkeypatch):
     """The schema refuses `lr: .nan` (tests/test_bad_inputs.py); set past it, the loss turns NaN
     at step 1, before any checkpoint. The message said "last.pt (step 0) is untouched"."""
-    resolve = pamae.train.resolve
+    resolve = pamae.training.train.resolve
 
     def nan_lr(args):
         config, scale, method, train = resolve(args)
         return config, scale, method, {**train, "lr": float("nan")}
 
-    monkeypatch.setattr(pamae.train, "resolve", nan_lr)
+    monkeypatch.setattr(pamae.training.train, "resolve", nan_lr)
     out = world["root"] / "nan_lr"
     with pytest.raises(
         FloatingPointError, match="non-finite loss at step 1 .*No checkpoint had been written yet"

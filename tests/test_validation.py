@@ -12,7 +12,7 @@ from _policy_data import make_stores, run_train, tiny_config
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.normalize import Normalizer
-from pamae.validation import ValidationSet, action_scale, summary_rows
+from pamae.training.validation import ValidationSet, action_scale, summary_rows
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parent.parent

@@ -20,13 +20,14 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pamae.atomic import check_replaceable
-from pamae.config import Setting, add_config_arguments, lookup, step_config
-from pamae.data.store import is_store, write_store
-from pamae.heap import frozen_heap
-from pamae.sim import panda_osc_config
+from pamae.common.atomic import check_replaceable
+from pamae.common.heap import frozen_heap
+from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
+from pamae.data.store import is_store
+from pamae.data.store_write import write_store
 from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
+from pamae.tasks.sim import panda_osc_config
 
 SPLITS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}  # --split -> the config's block
 
@@ -134,7 +135,7 @@ def collect(
     env_kwargs = collection_env_kwargs(randomization)
     records: list[EpisodeRecord] = []
     attempts = 0
-    with frozen_heap():  # the automatic full collections and robosuite's at close (pamae.heap)
+    with frozen_heap():  # the automatic full collections and robosuite's at close (pamae.common.heap)
         env = make_env(task_id, **env_kwargs, observations=False)  # the recorder reads the sim itself
         expert = spec.expert_cls(env)
         with tqdm(total=episodes, desc=f"collect {task_id}", disable=not show_progress) as bar:

@@ -16,12 +16,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pamae.atomic import atomic_file  # noqa: E402
-from pamae.config import add_config_arguments, step_config  # noqa: E402
+from pamae.common.atomic import atomic_file  # noqa: E402
+from pamae.common.settings import add_config_arguments, step_config  # noqa: E402
 from pamae.data.labels import check_labels  # noqa: E402
 from pamae.data.render import restore_episode  # noqa: E402
 from pamae.data.store import read_parquet, read_store  # noqa: E402
-from pamae.sim import robosuite  # noqa: E402
+from pamae.tasks.sim import robosuite  # noqa: E402
 
 
 def key_frames(phases: np.ndarray) -> list[tuple[int, str]]:

@@ -11,7 +11,7 @@ Per frame t (frame t holds the observation before action t):
     actions      a_t .. a_{t+H-1} (H, 7), the last action repeated past the episode end,
     action_mask  (H,) False on those repeated steps,
     phi          [g_t, g_t - g_{t-1}, ||a_{t-1}[:6]||, min(t / T95, 1)] (a_{-1} = 0, g_{-1} = g_0;
-                 raw; why the arm-only norm: pamae/features.py; standardized in models/vla.py),
+                 raw; why the arm-only norm: pamae/common/features.py; standardized in models/vla.py),
     phase        y_t from the label file (-1 when no labels were given; a label file made
                  from another store is refused: labels.check_labels),
     progress     t / (T - 1); first_index / future_index: global index of frame 0 and of
@@ -35,6 +35,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
+from pamae.common.features import episode_phi, length_t95
 from pamae.data.env_state import read_env_state
 from pamae.data.labels import check_labels, read_label_table
 from pamae.data.store import (
@@ -51,7 +52,6 @@ from pamae.data.store import (
     verify_part,
 )
 from pamae.data.tokenizer import WordTokenizer
-from pamae.features import episode_phi, length_t95
 
 FRAME_COLUMNS = [
     "episode_index",

@@ -1,6 +1,6 @@
 """`pamae env-state`: the privileged object state of every frame of a demo store, for diagnostics.
 
-A diagnostic backbone (`pi0_privileged`, pamae.models.config.VARIANTS) sees the simulator's
+A diagnostic backbone (`pi0_privileged`, pamae.models.model_config.VARIANTS) sees the simulator's
 object poses beside the images, to measure how much of a scale's failure is perception. The
 state is re-read from each frame's stored sim state (as `pamae render` re-renders images), so
 collection and the reported methods are untouched. Output: one parquet per store with
@@ -19,11 +19,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from pamae.atomic import atomic_file
-from pamae.config import add_config_arguments, step_config
+from pamae.common.atomic import atomic_file
+from pamae.common.features import ENV_STATE_DIM
+from pamae.common.settings import add_config_arguments, step_config
 from pamae.data.labels import DEMOS_KEY, FINGERPRINT_KEY, check_labels, demos_fingerprint
-from pamae.data.store import add_store_step_arguments, read_store
-from pamae.features import ENV_STATE_DIM
+from pamae.data.store import read_store
+from pamae.data.store_write import add_store_step_arguments
 
 ENV_STATE_KEY = "observation.environment_state"
 

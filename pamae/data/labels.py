@@ -27,17 +27,10 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.atomic import atomic_file, check_file_outputs, parquet_step, with_step
-from pamae.config import Setting, add_config_arguments, step_config
-from pamae.data.store import (
-    DATA_FILE,
-    StoreError,
-    add_store_step_arguments,
-    read_info,
-    read_parquet,
-    read_store,
-    verify_part,
-)
+from pamae.common.atomic import atomic_file, check_file_outputs, parquet_step, with_step
+from pamae.common.settings import Setting, add_config_arguments, step_config
+from pamae.data.store import DATA_FILE, StoreError, read_info, read_parquet, read_store, verify_part
+from pamae.data.store_write import add_store_step_arguments
 
 PHASES = (0, 1, 2)
 # the labeler's thresholds, for every step that labels phases (label, eval, video)

@@ -19,21 +19,14 @@ from PIL import Image
 from tqdm import tqdm
 
 import pamae.tasks  # noqa: F401 - registers the task envs with robosuite
-from pamae.atomic import check_replaceable
-from pamae.config import Setting, add_config_arguments, step_config
-from pamae.data.store import (
-    CAMERA_OF_KEY,
-    IMAGE_KEYS,
-    Store,
-    add_store_step_arguments,
-    is_store,
-    read_store,
-    write_store,
-)
-from pamae.heap import frozen_heap
-from pamae.sim import robosuite
+from pamae.common.atomic import check_replaceable
+from pamae.common.heap import frozen_heap
+from pamae.common.settings import Setting, add_config_arguments, step_config
+from pamae.data.store import CAMERA_OF_KEY, IMAGE_KEYS, Store, is_store, read_store
+from pamae.data.store_write import add_store_step_arguments, write_store
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.rollout import restore_scene
+from pamae.tasks.sim import robosuite
 
 
 def encode_png(image: np.ndarray) -> bytes:

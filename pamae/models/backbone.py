@@ -4,8 +4,8 @@ Per-camera CNN -> image patch tokens, word tokens of the instruction, and (pi05 
 robot state discretized into 256 bins, one token per state dimension, all in one prefix that
 a transformer encoder mixes. Output: context tokens h_t (B, L, d) with a validity mask; the
 pooled vector h_t^pool is their masked mean. pi0 keeps the state out of the prefix: it goes
-to the action expert as a continuous token (expert.py). A privileged diagnostic variant adds
-one last prefix token, a linear map of the simulator's object state (pamae.features.ENV_STATE_DIM
+to the action expert as a continuous token (action_expert.py). A privileged diagnostic variant adds
+one last prefix token, a linear map of the simulator's object state (pamae.common.features.ENV_STATE_DIM
 numbers, `PamaeTask.environment_state`).
 """
 
@@ -15,8 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import ENV_STATE_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.layers import Block, RMSNorm
+from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.normalize import discretize
 
 NUM_CAMERAS = 2  # agentview, wrist

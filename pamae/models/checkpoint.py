@@ -1,7 +1,7 @@
 """Self-sufficient checkpoints: weights, optimizer, step, RNG, config, normalizer, T95, vocab.
 
 Only tensors and primitive containers are stored, so `torch.load(weights_only=True)` reads
-them. Writes are atomic (pamae.atomic), so a crash never leaves a half-written checkpoint.
+them. Writes are atomic (pamae.common.atomic), so a crash never leaves a half-written checkpoint.
 
 Each checkpoint records `digests`: for each top-level entry, the sha256 of its content (every
 tensor's bytes, dtype and shape, every other value's repr, with the keys that lead to it),
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import torch
 
-from pamae.atomic import atomic_file
+from pamae.common.atomic import atomic_file
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.config import ModelConfig
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 

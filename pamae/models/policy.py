@@ -4,7 +4,7 @@
     policy.reset(seed=episode_seed)            # at every episode start (noise RNG, episode memory)
     actions, routing = policy.predict_chunk(obs, history)
 
-    # several episodes in lockstep, one model call per re-plan (pamae.eval does this)
+    # several episodes in lockstep, one model call per re-plan (pamae.evaluation.eval does this)
     episodes = [policy.new_episode(seed) for seed in episode_seeds]
     chunks = policy.predict_chunks([obs_1, obs_2], [history_1, history_2], episodes[:2])
 
@@ -48,11 +48,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pamae.device import autocast, resolve_device, resolve_precision, to_device
-from pamae.features import gripper_opening, phi_step
+from pamae.common.device import autocast, resolve_device, resolve_precision, to_device
+from pamae.common.features import gripper_opening, phi_step
 from pamae.models.backbone import pool_context
 from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint, model_from_checkpoint
-from pamae.models.config import ACTION_DIM
+from pamae.models.model_config import ACTION_DIM
 
 
 @dataclass
@@ -219,7 +219,7 @@ def load_policy(
 ) -> Policy:
     """A ready-to-run policy from a training checkpoint (pretrain or fine-tune); `force_experts`
     (PAMAE only) replaces the top-k by those expert ids (a diagnostic); `device` and
-    `precision` as `pamae eval --device/--precision` (pamae.device)."""
+    `precision` as `pamae eval --device/--precision` (pamae.common.device)."""
     return Policy(
         load_checkpoint(Path(checkpoint_path)), str(checkpoint_path), force_experts, device, precision
     )

@@ -5,7 +5,7 @@
 `VLA.sample` runs the Euler integration of flow.py and returns the router output of every flow
 step.
 
-phi standardization: the raw phi_t (pamae.features) has columns of very different size (dg_t is
+phi standardization: the raw phi_t (pamae.common.features) has columns of very different size (dg_t is
 ~0.06), so `VLA.condition` replaces it by (phi_t - mean) / std with the training set's mean and
 std, held in the buffers `phi_mean`, `phi_std` (defaults 0 and 1: the identity). Training
 (training/objective.py) and inference (policy.py) both go through `condition`, and being buffers they
@@ -18,12 +18,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pamae.features import PHI_DIM
+from pamae.common.features import PHI_DIM
+from pamae.models.action_expert import Conditioning, ExpertOutput
 from pamae.models.backbone import Backbone, pool_context
-from pamae.models.config import ModelConfig
-from pamae.models.expert import Conditioning, ExpertOutput
 from pamae.models.flow import sample
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig
 
 PHI_STD_FLOOR = 1e-3  # phi's columns are O(1); a (near-)constant column is amplified at most 1000x
 

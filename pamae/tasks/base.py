@@ -30,7 +30,6 @@ Neither reward nor observables touch the physics.
 
 from __future__ import annotations
 
-import gc
 import json
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
@@ -39,10 +38,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pamae.features import ACTION_DIM, ENV_STATE_DIM, finger_opening
-from pamae.sim import panda_osc_config  # first: robosuite's settings must precede its import
-from pamae.tasks.camera_renderer import CameraRenderer, shared_renderer
+from pamae.common.features import ACTION_DIM, ENV_STATE_DIM, finger_opening
+from pamae.tasks.cameras import TaskCameras
 from pamae.tasks.lean_control import LeanControl
+from pamae.tasks.rewards import StagedReward
+from pamae.tasks.sim import panda_osc_config  # first: robosuite's settings must precede its import
 
 # isort: split
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
@@ -54,10 +54,9 @@ CAMERAS = ("agentview", "robot0_eye_in_hand")
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
-REACH_GAIN = 10.0  # 1/m, robosuite's `Lift` reaching reward
 
 
-class PamaeTask(ManipulationEnv):
+class PamaeTask(TaskCameras, StagedReward, ManipulationEnv):
     """Base class of the five multi-stage tasks (one Panda, OSC_POSE delta, 20 Hz)."""
 
     task_id: ClassVar[str] = ""
@@ -149,7 +148,7 @@ class PamaeTask(ManipulationEnv):
         if abs(substeps - round(substeps)) > 1e-9:  # robosuite would silently run int(substeps)
             raise ValueError(
                 f"{type(self).__name__}: physics step {self.model_timestep} s does not divide the "
-                f"control step {self.control_timestep} s (pamae.sim.SIMULATION_TIMESTEP)"
+                f"control step {self.control_timestep} s (pamae.tasks.sim.SIMULATION_TIMESTEP)"
             )
 
     @property
@@ -332,7 +331,7 @@ class PamaeTask(ManipulationEnv):
         return str(self._ep_meta["instruction"])
 
     def gripper_opening(self) -> float:
-        """g_t from the finger joints (`pamae.features.finger_opening`)."""
+        """g_t from the finger joints (`pamae.common.features.finger_opening`)."""
         return finger_opening(*self.sim.data.qpos[self._finger_qpos_idx])
 
     def eef_pos_world(self) -> np.ndarray:
@@ -366,99 +365,6 @@ class PamaeTask(ManipulationEnv):
     def body_mat(self, name: str) -> np.ndarray:
         return np.array(self.sim.data.body_xmat[self.sim.model.body_name2id(name)]).reshape(3, 3)
 
-    def camera_views(self) -> list[tuple[str, int, int]]:
-        """(camera name, image height, image width) of each camera, in robosuite's order."""
-        return list(zip(self.camera_names, self.camera_heights, self.camera_widths, strict=True))
-
-    def render_cameras(self) -> dict[str, np.ndarray]:
-        """Upright RGB images (H, W, 3) uint8 from every camera at its `camera_heights` x `camera_widths`.
-
-        Drawn by the process's shared `CameraRenderer` (pamae.tasks.camera_renderer): both
-        cameras in one pass of the rasterizer, one GL context for every env and episode, and
-        bitwise the images of robosuite's `sim.render` (`robosuite_camera_images`). Needs no
-        offscreen renderer of robosuite's (`has_offscreen_renderer`).
-        """
-        return self.camera_renderer().render(self.sim.model._model, self.sim.data._data)
-
-    def camera_renderer(self) -> CameraRenderer:
-        """The shared renderer of this env's cameras and drawn geom groups."""
-        geomgroup = (int(self.render_collision_mesh), int(self.render_visual_mesh), 1, 0, 0, 0)
-        return shared_renderer(self.camera_views(), geomgroup)
-
-    def robosuite_camera_images(self) -> dict[str, np.ndarray]:
-        """`render_cameras` the way robosuite renders: one `sim.render` per camera, through this
-        env's own offscreen context (or the one it borrowed). The reference the fast path is
-        tested and benchmarked against."""
-        if self._renderer_owner is not None:
-            return self._render_through(self._renderer_owner)
-        if self.sim._render_context_offscreen is None:
-            name = type(self).__name__
-            raise ValueError(f"{name} has no offscreen renderer (has_offscreen_renderer=False)")
-        collecting = gc.isenabled()
-        gc.disable()  # a context freed by a collection would release ours (CameraRenderer.render)
-        try:
-            self.sim._render_context_offscreen.gl_ctx.make_current()  # another may be current
-            images = {}
-            for cam, height, width in self.camera_views():
-                image = self.sim.render(camera_name=cam, width=width, height=height)
-                images[cam] = np.ascontiguousarray(image[::-1])  # MuJoCo renders bottom-up
-            return images
-        finally:
-            if collecting:
-                gc.enable()
-
-    def borrow_renderer(self, owner: PamaeTask) -> None:
-        """Render this env's cameras with `owner`'s offscreen context instead of one of its own.
-
-        Why: building a MuJoCo render context takes about a second on a software rasterizer
-        (it uploads every mesh and texture), and lockstep evaluation runs one env per trial.
-        What a context holds is the same for every env of a task: an episode only moves
-        fixtures (`body_pos`, `body_quat`), which the scene reads from this env's model and
-        data at each render. Images are bitwise those of an own context (tests/test_eval.py).
-        """
-        if type(owner) is not type(self) or owner.camera_views() != self.camera_views():
-            raise ValueError(
-                f"{type(self).__name__} ({self.camera_views()}) cannot borrow the renderer of "
-                f"{type(owner).__name__} ({owner.camera_views()}): task and camera size must match"
-            )
-        if owner.sim._render_context_offscreen is None:
-            name = type(owner).__name__
-            raise ValueError(f"{name} has no offscreen renderer to lend (has_offscreen_renderer=False)")
-        self._renderer_owner = owner
-
-    def _render_through(self, owner: PamaeTask) -> dict[str, np.ndarray]:
-        context = owner.sim._render_context_offscreen
-        lent = context.model, context.data
-        context.model, context.data = self.sim.model, self.sim.data
-        try:
-            return owner.robosuite_camera_images()
-        finally:
-            context.model, context.data = lent
-
-    # ----- reward (robosuite's convention: sparse success, optional shaping, reward_scale) -------
-    def reward(self, action=None) -> float:
-        """1 on success, else 0, or with `reward_shaping` the staged progress `shaped_reward()`
-        in [0, 1); times `reward_scale` (None: unscaled), as robosuite's tasks do. This is
-        what `step` returns; its info has "success". `action` is not used."""
-        success = self._known_success
-        if success is None:
-            success = bool(self._check_success())
-        if success:
-            value = 1.0
-        elif self.reward_shaping:
-            value = self.shaped_reward()
-        else:
-            value = 0.0
-        return value if self.reward_scale is None else value * float(self.reward_scale)
-
-    def shaped_reward(self) -> float:
-        """`staged_progress` of the task's `reward_stages()` (success itself is not checked)."""
-        return staged_progress(self.reward_stages())
-
-    def reward_stages(self) -> list[float | None]:
-        """Progress in [0, 1] of each sub-goal, in the expert's order (None: not reached yet)."""
-        return []
-
     def task_observations(self) -> dict[str, Callable[[], Any]]:
         """Task facts beyond the objects' poses for the "object" observables (name -> reader)."""
         return {}
@@ -480,20 +386,3 @@ class PamaeTask(ManipulationEnv):
         out = np.zeros(ENV_STATE_DIM, dtype=np.float32)
         out[: len(values)] = values
         return out
-
-
-def reaching(distance: float) -> float:
-    """robosuite's reaching term (`Lift.reward`): 1 at distance 0, 0.46 at 6 cm, 0.04 at 20 cm."""
-    return float(1.0 - np.tanh(REACH_GAIN * distance))
-
-
-def staged_progress(stages: list[float | None]) -> float:
-    """Progress through an ordered chain of n sub-goals followed by success, in [0, 1).
-
-    `stages[i]` is None while sub-goal i's precondition does not hold, else its progress
-    p_i in [0, 1]; the value is max over the active stages of (i + p_i) / (n + 1), so a later
-    sub-goal always outweighs an earlier one (robosuite's `Stack` takes the max over its staged
-    terms the same way) and success, stage n, is worth 1.
-    """
-    values = [(index + min(max(float(p), 0.0), 1.0)) for index, p in enumerate(stages) if p is not None]
-    return max(values, default=0.0) / (len(stages) + 1)

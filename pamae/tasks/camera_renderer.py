@@ -33,7 +33,7 @@ import weakref
 import mujoco
 import numpy as np
 
-from pamae.sim import robosuite  # noqa: F401 - MUJOCO_GL must be set before a GL context is made
+from pamae.tasks.sim import robosuite  # noqa: F401 - MUJOCO_GL must be set before a GL context is made
 
 # a skipped geom stays in the scene as a geom `mjr_render` draws nothing for
 SKIPPED = int(mujoco.mjtGeom.mjGEOM_NONE)

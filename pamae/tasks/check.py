@@ -16,7 +16,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from pamae.config import RANDOMIZATION, add_config_arguments, step_config
+from pamae.common.settings import RANDOMIZATION, add_config_arguments, step_config
 from pamae.tasks import get_task, make_env
 from pamae.tasks.rollout import run_expert_episode
 

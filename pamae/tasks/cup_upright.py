@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
-from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import POS_FULL_SCALE, ROT_FULL_SCALE, ScriptedExpert, rotation_error, yaw_down
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.demonstrator import POS_FULL_SCALE, ROT_FULL_SCALE, ScriptedExpert, rotation_error, yaw_down
 from pamae.tasks.registry import register
+from pamae.tasks.rewards import reaching
+from pamae.tasks.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
 
 CompositeObject = robosuite.models.objects.CompositeObject
 CylinderObject = robosuite.models.objects.CylinderObject

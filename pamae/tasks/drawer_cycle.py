@@ -17,11 +17,12 @@ from typing import ClassVar
 
 import numpy as np
 
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.sim import robosuite  # first: pamae.sim sets robosuite's options before its import
-from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import ScriptedExpert, rotation_error, servo_action, yaw_down
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.demonstrator import ScriptedExpert, rotation_error, servo_action, yaw_down
 from pamae.tasks.registry import register
+from pamae.tasks.rewards import reaching
+from pamae.tasks.sim import robosuite  # first: pamae.tasks.sim sets robosuite's options before its import
 
 ASSET = Path(__file__).parent / "assets" / "drawer_cycle_cabinet.xml"
 INSTRUCTION = "open the drawer, put the red cube inside and close the drawer"

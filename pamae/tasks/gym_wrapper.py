@@ -10,7 +10,7 @@ else is robosuite's wrapper. Needs gymnasium (`pip install -e .[gym]`).
 
 from __future__ import annotations
 
-import pamae.sim  # noqa: F401 - robosuite's settings must precede its import
+import pamae.tasks.sim  # noqa: F401 - robosuite's settings must precede its import
 
 # isort: split
 from robosuite.wrappers import GymWrapper as RobosuiteGymWrapper

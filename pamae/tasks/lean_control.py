@@ -28,7 +28,7 @@ import mujoco
 import numba
 import numpy as np
 
-import pamae.sim  # noqa: F401 - robosuite's settings must precede its import
+import pamae.tasks.sim  # noqa: F401 - robosuite's settings must precede its import
 
 # isort: split
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController

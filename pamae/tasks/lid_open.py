@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 from robosuite.models.objects import BoxObject, MujocoXMLObject
 
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import ScriptedExpert, rotation_error, servo_action, yaw_down
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.demonstrator import ScriptedExpert, rotation_error, servo_action, yaw_down
 from pamae.tasks.registry import register
+from pamae.tasks.rewards import reaching
 
 ASSETS = Path(__file__).parent / "assets"
 TABLE_TOP_Z = 0.8

@@ -12,7 +12,7 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path, PurePosixPath
 
-from pamae.sim import robosuite  # before any robosuite module: our process-wide settings
+from pamae.tasks.sim import robosuite  # before any robosuite module: our process-wide settings
 
 PATH_ATTRIBUTES = ("file", "meshdir", "texturedir", "assetdir")
 # a recorded path containing one of these parts is re-rooted at the installed directory

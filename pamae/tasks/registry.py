@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from pamae.sim import robosuite
 from pamae.tasks.base import PamaeTask
-from pamae.tasks.expert import ScriptedExpert
+from pamae.tasks.demonstrator import ScriptedExpert
+from pamae.tasks.sim import robosuite
 
 
 @dataclass(frozen=True)

@@ -10,10 +10,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pamae.physics import mj_data, warning_counts
 from pamae.tasks.base import PamaeTask
-from pamae.tasks.expert import ScriptedExpert
+from pamae.tasks.demonstrator import ScriptedExpert
 from pamae.tasks.model_xml import checked_model_xml
+from pamae.tasks.physics import mj_data, warning_counts
 
 
 @dataclass

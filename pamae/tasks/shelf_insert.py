@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
-from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import POS_FULL_SCALE, ScriptedExpert, servo_action, yaw_down
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.demonstrator import POS_FULL_SCALE, ScriptedExpert, servo_action, yaw_down
 from pamae.tasks.registry import register
+from pamae.tasks.rewards import reaching
+from pamae.tasks.sim import robosuite  # before any robosuite module: sets MUJOCO_GL and robosuite's macros
 
 BoxObject = robosuite.models.objects.BoxObject
 CompositeObject = robosuite.models.objects.CompositeObject

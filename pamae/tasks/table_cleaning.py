@@ -13,10 +13,11 @@ from typing import ClassVar
 import numpy as np
 from robosuite.models.objects import BallObject, BoxObject, CompositeObject, CylinderObject, MujocoObject
 
-from pamae.features import GRIPPER_CLOSE, GRIPPER_OPEN
-from pamae.tasks.base import PamaeTask, reaching
-from pamae.tasks.expert import DOWN, ScriptedExpert, servo_action, yaw_down
+from pamae.common.features import GRIPPER_CLOSE, GRIPPER_OPEN
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.demonstrator import DOWN, ScriptedExpert, servo_action, yaw_down
 from pamae.tasks.registry import register
+from pamae.tasks.rewards import reaching
 
 # ----- scene geometry (metres, world frame; the table top is at z = TABLE_TOP) ---------------
 TABLE_TOP = 0.8

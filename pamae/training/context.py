@@ -14,9 +14,9 @@ from pathlib import Path
 
 import torch
 
-from pamae.atomic import atomic_file
+from pamae.common.atomic import atomic_file
+from pamae.common.device import to_device
 from pamae.data.dataset import FrameDataset
-from pamae.device import to_device
 from pamae.models.checkpoint import payload_digests
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA

@@ -6,7 +6,7 @@ import csv
 from pathlib import Path
 
 from pamae.models.methods import TERMS
-from pamae.validation import summary_rows
+from pamae.training.validation import summary_rows
 
 
 class CsvLog:

@@ -13,12 +13,12 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from pamae.atomic import atomic_file, check_replaceable
-from pamae.device import autocast, describe, to_device
-from pamae.distributed import World
+from pamae.common.atomic import atomic_file, check_replaceable
+from pamae.common.device import autocast, describe, to_device
+from pamae.common.distributed import World
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from pamae.models.config import ACTION_DIM, ModelConfig
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ACTION_DIM, ModelConfig
 from pamae.models.vla import VLA
 from pamae.training.context import ContextCache, LiveContext
 from pamae.training.ema import WeightAverage
@@ -46,7 +46,7 @@ from pamae.training.setup import (
     write_pretrain_cache,
 )
 from pamae.training.streams import batch_indices, learning_rate, stream_seed
-from pamae.validation import frame_losses, frame_table
+from pamae.training.validation import frame_losses, frame_table
 
 
 def restore(path: Path, settings: dict, setup: Setup, optimizer, average: WeightAverage) -> int:

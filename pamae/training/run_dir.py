@@ -2,7 +2,7 @@
 in every checkpoint), where a run writes (OUT, or a work dir moved to OUT when complete), and
 what --resume / --overwrite may do with an existing one.
 
-A run holds OUT's lock (and its --work-dir's) from start to end (pamae.atomic.output_lock): a
+A run holds OUT's lock (and its --work-dir's) from start to end (pamae.common.atomic.output_lock): a
 second `pamae train` of the same OUT is refused, naming the holder's pid, before it removes or
 stages anything. An --overwrite of an existing OUT without --work-dir stages the new run in
 `.OUT.partial-<pid>-<random>` beside OUT, its own; the staging directory a killed writer left
@@ -24,12 +24,12 @@ from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
-from pamae.atomic import output_lock
-from pamae.code_inputs import code_inputs
+from pamae.common.atomic import output_lock
+from pamae.common.code_inputs import code_inputs
 from pamae.data.dataset import store_fingerprint
 from pamae.models.checkpoint import load_checkpoint
-from pamae.models.config import ModelConfig
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig
 
 
 def plain(value):
@@ -48,7 +48,7 @@ def file_digest(path: Path) -> str:
 def code_digest() -> str:
     """Hash of the sources `pamae train` runs: a resume must not mix two versions of the code."""
     digest = hashlib.sha256()
-    for path in code_inputs("pamae.train"):
+    for path in code_inputs("pamae.training.train"):
         digest.update(Path(path).read_bytes())
     return digest.hexdigest()[:16]
 

@@ -15,8 +15,8 @@ from tqdm import tqdm
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, source_fingerprint
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import CheckpointError, check_finished
-from pamae.models.config import ModelConfig, variant_of
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig, variant_of
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
 from pamae.training.context import (
@@ -30,7 +30,7 @@ from pamae.training.context import (
     save_cache,
 )
 from pamae.training.streams import stream_seed
-from pamae.validation import ValidationSet
+from pamae.training.validation import ValidationSet
 
 
 def env_state_files(args: argparse.Namespace, method: MethodConfig) -> list[Path] | None:

@@ -1,8 +1,8 @@
 # Shared helpers: config validation, the selected scale, and the package files each job runs.
 # Every job runs `pamae <step> --config {params.config} --scale {params.scale}` and reads its
 # settings from that config; the settings it reads are also a param of its rule, `settings`
-# (unused in the command; built by `reads` from pamae.config.STEP_READS), so that changing one
-# of them reruns exactly the jobs that read it.
+# (unused in the command; built by `reads` from pamae.common.step_reads.STEP_READS), so that
+# changing one of them reruns exactly the jobs that read it.
 import json
 import sys
 
@@ -17,11 +17,12 @@ _ENV_BIN = Path(sys.executable).parent
 if (_ENV_BIN / "pamae").is_file():
     shell.prefix(f'set -euo pipefail; export PATH="{_ENV_BIN}:$PATH"; ')
 
-from pamae import controls  # noqa: E402
+from pamae.common import controls  # noqa: E402
 from pamae.cli import COMMANDS  # noqa: E402
-from pamae.code_inputs import code_inputs  # noqa: E402
-from pamae.config import ConfigError, settings_for, validate_config  # noqa: E402
-from pamae.models.config import VARIANTS  # noqa: E402
+from pamae.common.code_inputs import code_inputs  # noqa: E402
+from pamae.common.config import ConfigError, validate_config  # noqa: E402
+from pamae.common.step_reads import settings_for  # noqa: E402
+from pamae.models.model_config import VARIANTS  # noqa: E402
 
 try:  # also fills in the schema's defaults: every default lives there
     validate_config(config, source="config (config.yaml + --config)")
@@ -55,7 +56,7 @@ CONDA_ENV = str(REPO / "workflow" / "envs" / "pamae.yaml")
 def command_code(*commands):
     """Package files that `pamae <command>` runs or reads, as inputs, so that editing them reruns it.
 
-    The import closure of the command's module (pamae.cli.COMMANDS), derived by pamae.code_inputs.
+    The import closure of the command's module (pamae.cli.COMMANDS), derived by pamae.common.code_inputs.
     """
     return code_inputs(*(COMMANDS[command][0] for command in commands))
 
@@ -63,12 +64,6 @@ def command_code(*commands):
 def task_code(command):
     """Input function: command_code of a per-task job, with the task's own module."""
     return lambda wildcards: code_inputs(COMMANDS[command][0], f"pamae.tasks.{wildcards.task}")
-
-
-def code(*paths):
-    """command_code by module path under pamae/ (e.g. "summarize.py"), for rules not named by command."""
-    modules = (".".join(["pamae", *Path(p).with_suffix("").parts]).removesuffix(".__init__") for p in paths)
-    return code_inputs(*modules)
 
 
 TRAIN_CODE = command_code("train")
@@ -97,7 +92,7 @@ def as_json(value):
 
 def reads(step, method=None, split=None):
     """The `settings` param of `step`'s rule: the settings its job reads, and only those
-    (pamae.config.STEP_READS), so a changed setting reruns exactly the jobs that read it."""
+    (pamae.common.step_reads.STEP_READS), so a changed setting reruns exactly the jobs that read it."""
     return as_json(settings_for(step, config, SCALE, method=method, split=split))
 
 

@@ -33,7 +33,7 @@ rule method_summary:
         episodes=lambda w: expand(
             f"{RESULTS}/methods/{w.method}/seed{{seed}}/eval/{{task}}.parquet", seed=SEEDS, task=TASKS
         ),
-        code=code("summarize.py", "report.py", "metrics.py"),
+        code=command_code("method-summary"),
     output:
         f"{RESULTS}/methods/{{method}}/summary.csv",
     params:

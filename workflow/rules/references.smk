@@ -1,6 +1,6 @@
 # Reference rows of Table I: the scripted expert and the blind replay of a training demo, on
-# every (seed, task) trial state the methods are evaluated on (pamae.references). No policy,
-# no rendering: 1.5-3 minutes per 50-trial job (docs/references.md).
+# every (seed, task) trial state the methods are evaluated on (pamae.evaluation.references). No
+# policy, no rendering: 1.5-3 minutes per 50-trial job (docs/references.md).
 
 # every reference episode file the report reads (references x seeds x tasks)
 REFERENCE_OUTPUTS = expand(

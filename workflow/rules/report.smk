@@ -39,7 +39,7 @@ rule report:
 
 rule params_table:
     input:
-        code=code_inputs("pamae.models.summary"),
+        code=code_inputs("pamae.models.param_counts"),
     output:
         reported(f"{REPORTS}/params.csv", "params", "Tables"),
     params:
@@ -53,7 +53,7 @@ rule params_table:
     resources:
         **resources_of("params_table"),
     shell:
-        "python -m pamae.models.summary --config {params.config} --scale {params.scale} --csv {output} > {log} 2>&1"
+        "python -m pamae.models.param_counts --config {params.config} --scale {params.scale} --csv {output} > {log} 2>&1"
 
 
 rule figures:

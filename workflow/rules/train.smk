@@ -6,7 +6,7 @@
 PRETRAIN_SPLIT = "pretrain_rendered" if SCALE_CFG["data"].get("pretrain") else "rendered"
 PRETRAIN_HOLDOUT = "--holdout-episodes 0" if PRETRAIN_SPLIT == "pretrain_rendered" else ""
 # scales.<S>.device and train.processes: more than one process starts the job under torchrun,
-# data-parallel (pamae.distributed; docs/gpu.md)
+# data-parallel (pamae.common.distributed; docs/gpu.md)
 DEVICE = SCALE_CFG["device"]
 # A job trains in results/<scale>/partial/... and moves it to its output when complete: Snakemake
 # deletes the output of a killed job, not this, so the rerun resumes from the last checkpoint

@@ -1,8 +1,9 @@
 # Rollout videos: per method of `videos.methods` and task, the first successful and the first
 # failed evaluation trial by trial seed over the evaluated seeds, replayed exactly as `pamae eval`
 # ran them (same checkpoint, trial seed, E, time limit, randomization and action noise, read from
-# the same config: pamae.config.STEP_READS gives both rules the same trial settings). Each job writes one directory: success.mp4 / failure.mp4 where
-# such a trial exists, a .json beside each (replay_matches) and index.csv (a row per outcome).
+# the same config: pamae.common.step_reads.STEP_READS gives both rules the same trial settings).
+# Each job writes one directory: success.mp4 / failure.mp4 where such a trial exists, a .json beside
+# each (replay_matches) and index.csv (a row per outcome).
 VIDEOS = config["videos"]  # absent from config.yaml, it has no methods: no videos
 # the evaluation outputs of one method and task, every seed; suffix "" or ".routing"
 EVALUATED = f"{RESULTS}/methods/{{method}}/seed{{seed}}/eval/{{task}}{{suffix}}.parquet"

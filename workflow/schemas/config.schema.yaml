@@ -139,7 +139,7 @@ $defs:
     additionalProperties: false
     required: [kind]
     properties:
-      # pi0 / pi05; the others are diagnostic variants (pamae.models.config.VARIANTS)
+      # pi0 / pi05; the others are diagnostic variants (pamae.models.model_config.VARIANTS)
       backbone: {enum: [pi0, pi05, pi05_zscore_actions, pi05_state_expert, pi05_fused_time, pi0_privileged]}
       kind: {enum: [dense, labeled, progress, pamae, control]}
       of: {type: string}  # control: the trained method whose checkpoint it evaluates
@@ -152,7 +152,8 @@ $defs:
       param_ratio: {type: number, exclusiveMinimum: 1}
       upcycle_noise: {$ref: "#/$defs/weight"}
       # prior_primary + prior_secondary < 1 and top_k <= experts (JSON Schema cannot compare two
-      # keys): pamae.config.cross_field_problems checks them, with the other rules across keys
+      # keys): pamae.common.config.cross_field_problems checks them, with the other rules across
+      # keys
       prior_primary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       prior_secondary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       lambda_b1: {$ref: "#/$defs/weight"}
@@ -231,7 +232,7 @@ properties:
     properties:
       table1: {$ref: "#/$defs/labels"}  # Table I: one row per method
       table2: {$ref: "#/$defs/labels"}  # Table II: one column per method
-      # Table I's reference rows below the methods (pamae.references), reference -> label, in order
+      # Table I's reference rows below the methods (pamae.evaluation.references), reference -> label, in order
       references:
         type: object
         default: {}

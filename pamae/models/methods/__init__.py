@@ -15,12 +15,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from pamae.models.config import BACKBONES
 from pamae.models.methods.base import MethodKind, NoParams, PairBatch
 from pamae.models.methods.dense import Dense
 from pamae.models.methods.labeled import Labeled
 from pamae.models.methods.pamae import Pamae
 from pamae.models.methods.progress import Progress
+from pamae.models.model_config import BACKBONES
 
 KINDS: dict[str, MethodKind] = {kind.name: kind for kind in (Dense(), Labeled(), Pamae(), Progress())}
 # every loss term a run logs (losses.csv columns), L_fm first, then each kind's in KINDS order

@@ -25,8 +25,8 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from pamae.models.config import ModelConfig
-from pamae.models.expert import Conditioning, ExpertOutput
+from pamae.models.action_expert import Conditioning, ExpertOutput
+from pamae.models.model_config import ModelConfig
 
 ContextFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 

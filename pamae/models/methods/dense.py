@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from torch import nn
 
-from pamae.models.config import ModelConfig
-from pamae.models.expert import DenseExpert
+from pamae.models.action_expert import DenseExpert
 from pamae.models.methods.base import MethodKind, NoParams
+from pamae.models.model_config import ModelConfig
 
 
 class Dense(MethodKind):

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from pamae.features import PHI_DIM
-from pamae.models.config import ModelConfig
-from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput, PhaseHead, phase_loss
+from pamae.common.features import PHI_DIM
+from pamae.models.action_expert import Conditioning, DenseExpert, ExpertOutput, PhaseHead, phase_loss
 from pamae.models.methods.base import MethodKind, PairBatch
 from pamae.models.methods.schedule import stage2_factor
+from pamae.models.model_config import ModelConfig
 
 
 class LabeledExpert(DenseExpert):

@@ -34,9 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.features import PHI_DIM
-from pamae.models.config import ACTION_DIM, NUM_PHASES, ModelConfig
-from pamae.models.expert import (
+from pamae.common.features import PHI_DIM
+from pamae.models.action_expert import (
     ActionModule,
     ActionTrunk,
     Conditioning,
@@ -47,6 +46,7 @@ from pamae.models.expert import (
 )
 from pamae.models.methods.base import MethodKind, PairBatch
 from pamae.models.methods.schedule import stage2_factor
+from pamae.models.model_config import ACTION_DIM, NUM_PHASES, ModelConfig
 
 
 class ExpertHead(nn.Module):
@@ -94,7 +94,7 @@ class Router(nn.Module):
     def forward(self, r: torch.Tensor) -> torch.Tensor:
         # W r as a product and a sum over features, not a matmul: CPU matmul kernels round a
         # row differently by its position in the batch for this narrow layer (M logits), and
-        # evaluation batches trials that must not depend on their neighbours (pamae.eval).
+        # evaluation batches trials that must not depend on their neighbours (pamae.evaluation.eval).
         logits = (r[:, None, :] * self.gate.weight).sum(-1) + self.gate.bias
         return torch.softmax(logits, dim=-1)
 

@@ -21,12 +21,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pamae.models.action_expert import Conditioning, DenseExpert, ExpertOutput
 from pamae.models.backbone import pool_context
-from pamae.models.config import ACTION_DIM, ModelConfig
-from pamae.models.expert import Conditioning, DenseExpert, ExpertOutput
 from pamae.models.flow import predicted_clean
 from pamae.models.layers import MLP
 from pamae.models.methods.base import MethodKind, PairBatch
+from pamae.models.model_config import ACTION_DIM, ModelConfig
 
 
 class ProgressExpert(DenseExpert):

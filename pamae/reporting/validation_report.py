@@ -26,9 +26,9 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from pamae.atomic import atomic_file  # noqa: E402
-from pamae.config import add_config_arguments, step_config  # noqa: E402
-from pamae.metrics import BootstrapResult, stratified_bootstrap  # noqa: E402
+from pamae.common.atomic import atomic_file  # noqa: E402
+from pamae.common.settings import add_config_arguments, step_config  # noqa: E402
+from pamae.reporting.metrics import BootstrapResult, stratified_bootstrap  # noqa: E402
 
 BOOTSTRAP_SEED = 0
 RESAMPLES = 2000

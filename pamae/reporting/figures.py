@@ -20,10 +20,11 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from pamae.atomic import atomic_file  # noqa: E402
-from pamae.config import add_config_arguments, methods_of_kind, step_config  # noqa: E402
-from pamae.metrics import usage_matrix  # noqa: E402
-from pamae.report import TASK_COLUMNS, load_tables  # noqa: E402
+from pamae.common.atomic import atomic_file  # noqa: E402
+from pamae.common.config import methods_of_kind  # noqa: E402
+from pamae.common.settings import add_config_arguments, step_config  # noqa: E402
+from pamae.reporting.metrics import usage_matrix  # noqa: E402
+from pamae.reporting.tables import TASK_COLUMNS, load_tables  # noqa: E402
 
 PROGRESS_BINS = 10
 

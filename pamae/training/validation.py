@@ -22,10 +22,10 @@ from dataclasses import dataclass
 import pandas as pd
 import torch
 
+from pamae.common.device import to_device
 from pamae.data.dataset import FrameDataset
-from pamae.device import to_device
-from pamae.models.config import ACTION_DIM
 from pamae.models.flow import interpolate, sample_tau, target_velocity
+from pamae.models.model_config import ACTION_DIM
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA
 

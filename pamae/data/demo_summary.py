@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from pamae.atomic import atomic_file
-from pamae.config import add_config_arguments, step_config
+from pamae.common.atomic import atomic_file
+from pamae.common.settings import add_config_arguments, step_config
 from pamae.data.labels import PHASES, check_labels, expert_agreement
 from pamae.data.store import read_parquet, read_store
 

@@ -39,7 +39,7 @@ _logger.setLevel(logging.WARNING)
 
 # MuJoCo's own warning handler prints and appends to MUJOCO_LOG.TXT in whatever directory a job
 # runs in (the repository, for the workflow); route its warnings to a logger instead. Physics
-# faults are still detected, from the warning counters in mjData (pamae.physics).
+# faults are still detected, from the warning counters in mjData (pamae.tasks.physics).
 _mujoco_logger = logging.getLogger("pamae.mujoco")
 mujoco.set_mju_user_warning(lambda message: _mujoco_logger.warning("MuJoCo warning: %s", message))
 

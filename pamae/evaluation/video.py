@@ -1,8 +1,8 @@
 """`pamae video`: an MP4 of one evaluation trial, replayed exactly as `pamae eval` ran it.
 
 A trial is a pure function of its trial seed (the env seed of `pamae eval`): the scene, the
-policy's flow noise and a control's action noise are all keyed by it (pamae.eval.Trial). The
-replay runs that trial through `pamae.eval.run_episodes` itself, alone (results do not depend
+policy's flow noise and a control's action noise are all keyed by it (pamae.evaluation.engine.Trial). The
+replay runs that trial through `pamae.evaluation.engine.run_episodes` itself, alone (results do not depend
 on the batch), with the policy observing at its own image size; a step hook records the sim
 state after the reset and after every executed step. The frames are then rendered from those
 states at videos.size by a separate env rebuilt from the trial's MJCF, as `pamae render` does,
@@ -33,221 +33,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from PIL import Image, ImageDraw, ImageFont
 
-import pamae.eval as ev
-from pamae.atomic import atomic_file
-from pamae.config import Setting, add_config_arguments, step_config
-from pamae.data.labels import THRESHOLDS, phase_labels
-from pamae.heap import frozen_heap
-from pamae.tasks import get_task, make_env
-from pamae.tasks.base import PamaeTask
-from pamae.tasks.rollout import restore_scene
-
-PHASE_NAMES = ("pre-contact", "contact", "post-contact")  # paper Sec. III-C
-PHASE_COLORS = ((66, 133, 244), (251, 140, 0), (52, 168, 83))
-INDEX_COLUMNS = [
-    "method",
-    "task",
-    "outcome",
-    "seed",
-    "trial_seed",
-    "file",
-    "replay_success",
-    "replay_matches",
-    "note",
-]
+import pamae.evaluation.eval as ev
+from pamae.common.atomic import atomic_file
+from pamae.common.heap import frozen_heap
+from pamae.common.settings import Setting, add_config_arguments, step_config
+from pamae.data.labels import THRESHOLDS
+from pamae.evaluation.engine import ChunkPolicy, EpisodeLog
+from pamae.evaluation.overlay import Overlay, write_mp4
+from pamae.evaluation.replay import INDEX_COLUMNS, Replay, render_states, replay_trial
+from pamae.tasks import get_task
 
 
-@dataclass
-class Recording:
-    """What the step hook reads from the trial's env: its scene and each state's g_t."""
-
-    ep_meta: dict | None = None
-    model_file: str = ""
-    states: list[np.ndarray] = field(default_factory=list)
-    gripper: list[float] = field(default_factory=list)
-
-    def __call__(self, index: int, env: PamaeTask) -> None:
-        if self.ep_meta is None:
-            self.ep_meta, self.model_file = env.get_ep_meta(), env.sim.model.get_xml()
-        self.states.append(np.array(env.sim.get_state().flatten()))
-        self.gripper.append(env.gripper_opening())
-
-
-@dataclass
-class Replay:
-    log: ev.EpisodeLog
-    recording: Recording
-    chunks: pd.DataFrame  # the routing-table rows of the trial (pamae.eval.chunk_rows)
-    phases: np.ndarray  # post-hoc phase label per executed step
-
-
-def replay_trial(
-    policy: ev.ChunkPolicy,
-    task_id: str,
-    trial_seed: int,
-    execute: int,
-    thresholds: dict,
-    max_steps: int | None,
-    randomization: float,
-    action_noise: float = 0.0,
-    keys: dict | None = None,
-) -> Replay:
-    """Run trial `trial_seed` exactly as `pamae.eval.evaluate` does, recording its states."""
-    if trial_seed < 0:
-        raise ValueError(f"--trial-seed must be >= 0, got {trial_seed}")
-    if execute <= 0:
-        raise ValueError(f"--execute must be positive, got {execute}")
-    max_steps = max_steps or get_task(task_id).env_cls.default_horizon  # as evaluate()
-    recording = Recording()
-    envs = ev.make_eval_envs(task_id, 1, policy, randomization)
-    try:
-        (log,) = ev.run_episodes(
-            envs, policy, [trial_seed], execute, max_steps, action_noise, on_step=recording
-        )
-    finally:
-        envs[0].close()
-    if not recording.states:
-        raise ValueError(
-            f"trial seed {trial_seed} failed at its reset, there is nothing to show: {log.failure}"
-        )
-    keys = keys or {"task": task_id, "env_seed": trial_seed}
-    chunks = pd.DataFrame(ev.chunk_rows(log, keys, thresholds))
-    phases = (
-        phase_labels(np.asarray(log.gripper), np.stack(log.eef_pos), **thresholds)
-        if log.steps
-        else np.zeros(1)
-    )
-    return Replay(log, recording, chunks, np.asarray(phases, dtype=int))
-
-
-def render_states(task_id: str, recording: Recording, size: int, randomization: float) -> list[np.ndarray]:
-    """(size, 2 * size, 3) agentview | wrist images of every recorded state (`pamae render`'s way:
-    the shared renderer of `render_cameras`, no offscreen renderer of robosuite's)."""
-    env = make_env(task_id, camera_size=size, randomization=randomization, observations=False)
-    try:
-        restore_scene(env, recording.ep_meta, recording.model_file)
-        frames = []
-        for state in recording.states:
-            env.sim.set_state_from_flattened(state)
-            env.sim.forward()
-            views = env.render_cameras()
-            frames.append(np.concatenate([views["agentview"], views["robot0_eye_in_hand"]], axis=1))
-    finally:
-        env.close()
-    return frames
-
-
-def wrap(text: str, font: ImageFont.FreeTypeFont, width: int) -> list[str]:
-    """`text` broken at spaces into lines no wider than `width` pixels (a long word stays whole)."""
-    lines: list[str] = []
-    for word in text.split(" "):
-        if lines and font.getlength(f"{lines[-1]} {word}") <= width:
-            lines[-1] = f"{lines[-1]} {word}"
-        else:
-            lines.append(word)
-    return lines
-
-
-class Overlay:
-    """The band under the camera images: per-frame labels, a phase timeline and the caption.
-
-    Rows: phase label | dominant expert, g_t with a bar | step, the timeline (one column per
-    step, coloured by phase, with a cursor), then the caption's parts, each wrapped to the
-    width. A pair that does not fit one row (small frames) takes two; every frame's band is
-    the same size.
-    """
-
-    MARGIN = 3
-
-    def __init__(self, width: int, size: int, phases: np.ndarray, caption: list[tuple[str, bool]]):
-        self.width, self.phases = width, phases
-        self.font = ImageFont.load_default(size=int(np.clip(size // 10, 8, 16)))
-        self.row = int(self.font.getbbox("Ag")[3]) + 3
-        inner = width - 2 * self.MARGIN
-        widest = (
-            ("phase 2 post-contact", "expert 5"),
-            ("g_t 1.00 " + "m" * 6, f"t {len(phases)}/{len(phases)}"),
-        )
-        self.split = [self.font.getlength(a) + self.font.getlength(b) + 8 > inner for a, b in widest]
-        # caption: (text, red) parts, each wrapped to the width
-        self.caption = [(line, red) for text, red in caption for line in wrap(text, self.font, inner)]
-        self.timeline_y = (sum(self.split) + 2) * self.row + 2
-        self.band = self.timeline_y + 6 + len(self.caption) * self.row + 2
-        self.band += (size + self.band) % 2  # H.264 yuv420p needs even sides
-        strip = np.array([PHASE_COLORS[p] for p in phases], dtype=np.uint8)
-        columns = np.minimum((np.arange(width) * len(phases)) // width, len(phases) - 1)
-        self.timeline = np.repeat(strip[columns][None], 4, axis=0)
-
-    def frame(
-        self, cameras: np.ndarray, t: int, steps: int, phase: int, expert: int, gripper: float
-    ) -> np.ndarray:
-        band = Image.new("RGB", (self.width, self.band), (24, 24, 24))
-        draw, font, row, x = ImageDraw.Draw(band), self.font, self.row, self.MARGIN
-        y = 2
-
-        def pair(left: str, right: str, split: bool) -> None:
-            nonlocal y
-            draw.text((x + row - 2, y), left, fill="white", font=font)
-            if split:
-                y += row
-            draw.text((self.width - x - font.getlength(right), y), right, fill="white", font=font)
-            y += row
-
-        draw.rectangle((x, y + 2, x + row - 6, y + row - 4), fill=PHASE_COLORS[phase])
-        pair(f"phase {phase} {PHASE_NAMES[phase]}", f"expert {expert if expert >= 0 else '-'}", self.split[0])
-        left, right = (
-            x + row - 2 + font.getlength("g_t 0.00 "),
-            x + row - 2 + font.getlength("g_t 1.00 " + "m" * 6),
-        )
-        draw.rectangle((left, y + 3, right, y + row - 3), outline=(160, 160, 160))
-        draw.rectangle((left, y + 3, left + (right - left) * gripper, y + row - 3), fill=(200, 200, 200))
-        pair(f"g_t {gripper:.2f}", f"t {t}/{steps}", self.split[1])
-        for index, (line, red) in enumerate(self.caption):
-            color = (255, 90, 90) if red else (210, 210, 210)
-            draw.text((x, self.timeline_y + 6 + index * row), line, fill=color, font=font)
-        band = np.asarray(band).copy()
-        band[self.timeline_y : self.timeline_y + 4] = self.timeline
-        cursor = min(t * self.width // max(steps, 1), self.width - 1)
-        band[self.timeline_y - 1 : self.timeline_y + 5, cursor] = 255
-        return np.concatenate([cameras, band], axis=0)
-
-
-def write_mp4(frames: list[np.ndarray], out: Path, fps: float) -> None:
-    """H.264 yuv420p MP4 (browsers and players read it), written atomically."""
-    import imageio.v2 as imageio
-
-    with atomic_file(out, overwrite=True) as tmp:
-        part = tmp.with_name(tmp.name + ".mp4")  # ffmpeg picks the container by the extension
-        try:
-            writer = imageio.get_writer(
-                part,
-                format="FFMPEG",
-                fps=fps,
-                codec="libx264",
-                pixelformat="yuv420p",
-                macro_block_size=1,  # the frames already have even sides; no rescaling
-                ffmpeg_log_level="error",
-                output_params=["-movflags", "+faststart", "-threads", "1"],
-            )
-            with writer:
-                for frame in frames:
-                    writer.append_data(frame)
-            os.replace(part, tmp)
-        finally:
-            part.unlink(missing_ok=True)
-
-
-def outcome_text(log: ev.EpisodeLog) -> str:
+def outcome_text(log: EpisodeLog) -> str:
     if log.success:
         return f"success at step {log.steps}"
     if log.failure:
@@ -280,8 +84,9 @@ def compare(replay: Replay, record: pd.Series | None, routing: pd.DataFrame | No
     }
 
 
+@frozen_heap()
 def make_video(
-    policy: ev.ChunkPolicy,
+    policy: ChunkPolicy,
     method: str,
     task_id: str,
     trial_seed: int,
@@ -300,32 +105,9 @@ def make_video(
 
     The description holds no wall-clock field, so a rerun rewrites it byte for byte; the replay's
     and the video's seconds go to stderr (the job's log). The heap alive at the start stays out
-    of garbage collection meanwhile (`pamae.heap.frozen_heap`: robosuite runs a full collection
+    of garbage collection meanwhile (`pamae.common.heap.frozen_heap`: robosuite runs a full collection
     for every sim it frees, here two per video).
     """
-    with frozen_heap():
-        return _make_video(
-            policy, method, task_id, trial_seed, out, execute, thresholds, size, fps, max_steps,
-            randomization, action_noise, record, routing,
-        )  # fmt: skip
-
-
-def _make_video(
-    policy: ev.ChunkPolicy,
-    method: str,
-    task_id: str,
-    trial_seed: int,
-    out: Path,
-    execute: int,
-    thresholds: dict,
-    size: int,
-    fps: float,
-    max_steps: int | None,
-    randomization: float,
-    action_noise: float,
-    record: pd.Series | None,
-    routing: pd.DataFrame | None,
-) -> dict:
     if size < 16:
         raise ValueError(f"--size must be at least 16 pixels, got {size}")
     if not fps > 0:

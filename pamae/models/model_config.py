@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from pamae.features import ACTION_DIM, ENV_STATE_DIM, NUM_PHASES, STATE_DIM  # noqa: F401 - re-exported for the models
+from pamae.common.features import ACTION_DIM, ENV_STATE_DIM, NUM_PHASES, STATE_DIM  # noqa: F401 - re-exported for the models
 
 
 @dataclass(frozen=True)

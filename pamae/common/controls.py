@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pamae.features import ARM_DIMS  # OSC_POSE delta: 3 position + 3 rotation, then the gripper
+from pamae.common.features import ARM_DIMS  # OSC_POSE delta: 3 position + 3 rotation, then the gripper
 
 CONTROL_KIND = "control"
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0

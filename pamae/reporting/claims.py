@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from pamae.metrics import (
+from pamae.reporting.metrics import (
     design_discordance,
     exact_mcnemar_power,
     mcnemar_exact,
@@ -34,7 +34,7 @@ from pamae.metrics import (
 )
 
 if TYPE_CHECKING:
-    from pamae.report import Layout
+    from pamae.reporting.tables import Layout
 
 EPISODE_KEYS = ["task", "seed", "trial"]  # trial states and flow noise are shared across methods
 BOOTSTRAP_SEED = 0

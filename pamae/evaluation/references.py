@@ -11,13 +11,13 @@ Two references, neither a method and neither trained; they say what "competent" 
              last action the arm holds still with the last gripper command until the time limit
 
 Trial t of training seed s starts from env seed `eval_seed_start + s * trials + t`, in an env
-built by pamae.eval's own builder at the scale's randomization, so every reference episode is
+built by pamae.evaluation.eval's own builder at the scale's randomization, so every reference episode is
 paired with the methods' episode of the same (task, seed, trial). Neither reads images: no
 rendering, one CPU thread. Settings come from the config's scale (`--config FILE --scale NAME`);
 each flag of SETTINGS overrides one.
 
 Output (Parquet, written atomically): one row per episode in `pamae eval`'s episode columns,
-`method` being the reference's name. A physics fault (a MuJoCo warning; pamae.physics) ends a
+`method` being the reference's name. A physics fault (a MuJoCo warning; pamae.tasks.physics) ends a
 replay as a failure, as in evaluation; an expert episode with a MuJoCo warning counts as a
 failure with the warning count in `failure`. An exception stops the job.
 """
@@ -34,14 +34,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.atomic import atomic_files, check_file_outputs, with_step, written_by
-from pamae.config import add_config_arguments, output_file, step_config
-from pamae.eval import SETTINGS as EVAL_SETTINGS
-from pamae.eval import make_eval_envs
-from pamae.physics import mj_data, physics_fault, warning_counts
+from pamae.common.atomic import atomic_files, check_file_outputs, with_step, written_by
+from pamae.common.settings import add_config_arguments, output_file, step_config
+from pamae.evaluation.engine import make_eval_envs
+from pamae.evaluation.eval import SETTINGS as EVAL_SETTINGS
 from pamae.tasks import get_task
 from pamae.tasks.base import PamaeTask
-from pamae.tasks.expert import ScriptedExpert
+from pamae.tasks.demonstrator import ScriptedExpert
+from pamae.tasks.physics import mj_data, physics_fault, warning_counts
 from pamae.tasks.rollout import run_expert_episode
 
 REFERENCES = ("expert", "replay")
@@ -63,7 +63,7 @@ class ReferenceEpisode:
 
 @dataclass(frozen=True)
 class Blind:
-    """What pamae.eval's env builder asks of a policy, for a controller that reads no images."""
+    """What pamae.evaluation.eval's env builder asks of a policy, for a controller that reads no images."""
 
     needs_images: bool = False
     needs_env_state: bool = False

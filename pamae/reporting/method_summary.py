@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pamae.config import add_config_arguments, step_config
-from pamae.report import load_tables, success_cells, write_csv
+from pamae.common.settings import add_config_arguments, step_config
+from pamae.reporting.tables import load_tables, success_cells, write_csv
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

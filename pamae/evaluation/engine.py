@@ -1,4 +1,5 @@
-"""`pamae eval`: seeded closed-loop rollouts of one policy on one task (docs/design.md §9).
+"""The rollout engine of `pamae eval` (docs/design.md §9): trials of one policy on one task,
+run in lockstep.
 
 Trial i of training seed s starts from the env seed `eval_seed_start + s * trials + i`: disjoint
 from the demo seeds, and the same for every method, so methods are compared on paired states.
@@ -8,63 +9,30 @@ episode ends at success or at the task's time limit.
 
 Failures. What the simulator does wrong ends that episode, recorded in its `failure` column, and
 the job goes on: "reset: ..." (its scene failed to reset), "simulator: ..." (an exception from
-the env: a step, a render, a state read) and "physics: <what>, step t" (pamae.physics: a MuJoCo
+the env: a step, a render, a state read) and "physics: <what>, step t" (pamae.tasks.physics: a MuJoCo
 warning, a non-finite qpos/qvel or action, seen after env step t, 0-based; steps = t + 1).
 Everything else is our own code and stops the job: an exception from the policy
 (`new_episode`, `predict_chunks`) is raised as PolicyError naming the task, seed, trials and
 env seeds, so a policy bug can never pass as a failed episode.
-
-Settings (trials, E, time limit, batch, eval_seed_start, randomization, the labeler's thresholds)
-come from the config's scale (`--config FILE --scale NAME`); each flag of SETTINGS overrides one.
-A positive control (pamae.controls) runs a trained policy with --action-noise SIGMA: N(0, SIGMA^2)
-on the arm dims of every executed action, from a generator of its own seeded by the env seed;
-SIGMA defaults to the config's methods.<method>.action_noise (0 for a method that is no control).
---force-experts pins a PAMAE policy's routing to the given experts (an ablation of the router).
-
-Outputs (Parquet, written atomically):
-    --out          one row per episode: task, seed, trial, env_seed, success, steps, failure,
-                   action_noise (SIGMA), forced_experts ("2,3,0"; "" when routing is free)
-    --routing-out  one row per chunk: episode keys, chunk index, start step, router weights
-                   averaged over flow steps, dominant expert, g_t, eef position and the
-                   post-hoc phase label at the chunk's first step (same labeler as training)
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from pamae import controls  # noqa: E402
-from pamae.atomic import atomic_files, check_file_outputs, with_step, written_by  # noqa: E402
-from pamae.config import (  # noqa: E402
-    RANDOMIZATION,
-    Setting,
-    add_config_arguments,
-    check_trial_seeds,
-    existing_file,
-    non_negative_int,
-    output_file,
-    step_config,
-)
-from pamae.controls import ActionNoise  # noqa: E402
-from pamae.data.labels import THRESHOLDS, phase_labels  # noqa: E402
-from pamae.device import add_device_arguments  # noqa: E402
-from pamae.heap import frozen_heap  # noqa: E402
-from pamae.physics import mj_data, physics_fault, warning_counts  # noqa: E402
-from pamae.tasks import get_task, make_env  # noqa: E402
-from pamae.tasks.base import PamaeTask  # noqa: E402
+from pamae.common.controls import ActionNoise
+from pamae.common.heap import frozen_heap
+from pamae.data.labels import phase_labels
+from pamae.tasks import get_task, make_env
+from pamae.tasks.base import PamaeTask
+from pamae.tasks.physics import mj_data, physics_fault, warning_counts
 
 
 class ChunkPolicy(Protocol):
@@ -104,7 +72,7 @@ def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
 
 
 # on_step(trial index, env): called after a trial's reset and after each of its executed steps,
-# to read the env (pamae.video records the sim states of a trial); it must not change the env
+# to read the env (pamae.evaluation.video records the sim states of a trial); it must not change the env
 StepHook = Callable[[int, PamaeTask], None]
 
 
@@ -147,7 +115,7 @@ class Trial:
         except Exception as err:  # noqa: BLE001 - a scene that fails to reset is a failed episode
             self.fail(f"reset: {failure_text(err)}")
             return
-        # MuJoCo's warning counters at the episode's start: a fault is a change (pamae.physics)
+        # MuJoCo's warning counters at the episode's start: a fault is a change (pamae.tasks.physics)
         self.warnings_at_reset = warning_counts(mj_data(env.sim))
         try:
             self.memory = policy.new_episode(env_seed)
@@ -382,161 +350,3 @@ def evaluate(
         )
         chunks.extend(chunk_rows(log, keys, thresholds))
     return pd.DataFrame(episodes), pd.DataFrame(chunks)
-
-
-STEP = "eval"  # recorded in the tables' Parquet metadata: what --overwrite may replace
-WHAT = "an evaluation table"
-
-
-def check_outputs(out: Path, routing_out: Path, overwrite: bool) -> None:
-    """Refuse, before the first rollout, outputs that writing would refuse after the last."""
-    if Path(out).resolve() == Path(routing_out).resolve():
-        raise ValueError(f"--out and --routing-out are the same file {out}; give two paths")
-    check_file_outputs([out, routing_out], overwrite, written_by(STEP), WHAT)
-
-
-def write_tables(tables: dict[Path, pd.DataFrame], overwrite: bool) -> None:
-    """Write the episodes and routing tables together: both are replaced, or neither."""
-    with atomic_files(list(tables), overwrite, written_by(STEP), WHAT) as temporaries:
-        for tmp, frame in zip(temporaries, tables.values(), strict=True):
-            pq.write_table(with_step(pa.Table.from_pandas(frame, preserve_index=False), STEP), tmp)
-
-
-def expert_ids(text: str) -> list[int]:
-    """--force-experts "2,3,0" -> [2, 3, 0]."""
-    try:
-        ids = [int(part) for part in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated expert ids like 2,3,0, got {text!r}"
-        ) from None
-    if any(i < 0 for i in ids):
-        raise argparse.ArgumentTypeError(f"expert ids must be >= 0, got {text!r}")
-    return ids
-
-
-SETTINGS = {
-    "--trials": Setting("scale.eval.trials", int, "episodes to run"),
-    "--execute": Setting("scale.eval.execute", int, "actions executed per chunk (E)"),
-    "--max-steps": Setting("scale.eval.max_steps", int, "time limit per episode; null: the task's horizon"),
-    "--batch": Setting(
-        "scale.eval.batch",
-        int,
-        "trials run in lockstep, one policy call per re-plan for all of them; null: all",
-    ),
-    "--eval-seed-start": Setting("eval_seed_start", int, "first evaluation env seed"),
-    "--randomization": RANDOMIZATION,
-    **THRESHOLDS,
-}
-
-
-def method_action_noise(config: dict, method: str) -> float:
-    """The executed-action noise of `method`: a control's action_noise, 0 for any other method
-    and for a name that is not in `methods:` (a --force-experts variant)."""
-    return controls.action_noise(config, method) if method in config["methods"] else 0.0
-
-
-def check_method_name(config: dict, args: argparse.Namespace, checkpoint_method: str, variant: bool) -> None:
-    """The rows are written as --method, so it must name what ran: a method of the config (or
-    its diagnostics) evaluates its own checkpoint (a control: its `of`'s), whatever the noise;
-    a name the config does not define is taken only by a variant (--action-noise, --force-experts)
-    of the checkpoint's method. Otherwise one method's rows would be counted as another's."""
-    methods = {**config.get("diagnostics", {}).get("methods", {}), **config["methods"]}
-    if args.method in methods:
-        own = args.method in config["methods"]
-        expected = controls.policy_method(config, args.method) if own else args.method
-        if expected != checkpoint_method:
-            whose = "" if expected == args.method else f" (a control of {expected})"
-            raise ValueError(
-                f"--method {args.method}: {args.policy} is a {checkpoint_method} checkpoint, but "
-                f"{args.method}{whose} evaluates a {expected} checkpoint; its rows would be written as "
-                f"{args.method}"
-            )
-    elif not variant and args.method != checkpoint_method:
-        raise ValueError(
-            f"--method {args.method}: {args.policy} is a {checkpoint_method} checkpoint, whose rows "
-            f"would be written as {args.method}; only a variant (--action-noise, --force-experts) "
-            "takes a name that is no method of the config"
-        )
-
-
-def add_action_noise_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--action-noise",
-        type=float,
-        default=None,
-        metavar="SIGMA",
-        help="std of Gaussian noise on the arm dims of every executed action"
-        " (default: methods.<method>.action_noise of a positive control, else 0)",
-    )
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_config_arguments(parser, SETTINGS)
-    parser.add_argument("--policy", type=Path, required=True, help="checkpoint written by `pamae train`")
-    parser.add_argument("--method", required=True, help="method id written into the tables")
-    parser.add_argument("--task", required=True, help="task id")
-    parser.add_argument(
-        "--seed", type=non_negative_int, required=True, help="training seed index (selects trial states)"
-    )
-    add_action_noise_argument(parser)
-    parser.add_argument(
-        "--force-experts",
-        type=expert_ids,
-        default=None,
-        metavar="IDS",
-        help="comma-separated expert ids a PAMAE policy must use, e.g. 2,3,0 (default: its router's choice)",
-    )
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    add_device_arguments(parser)
-    parser.add_argument("--out", type=Path, required=True, help="episodes parquet to write")
-    parser.add_argument("--routing-out", type=Path, required=True, help="per-chunk routing parquet")
-    parser.add_argument(
-        "--overwrite", action="store_true", help="replace existing --out / --routing-out files"
-    )
-
-
-def run(args: argparse.Namespace) -> None:
-    import torch
-
-    from pamae.models.policy import load_policy
-
-    if args.threads < 1:
-        raise ValueError(f"--threads must be positive, got {args.threads}")
-    torch.set_num_threads(args.threads)
-    config, settings = step_config(args, SETTINGS)
-    noise = method_action_noise(config, args.method) if args.action_noise is None else args.action_noise
-    if not math.isfinite(noise) or noise < 0:
-        raise ValueError(f"--action-noise must be a finite number >= 0, got {noise}")
-    check_trial_seeds(config, args.seed, settings["trials"], settings["eval_seed_start"])
-    existing_file(args.policy, "--policy")
-    for flag, out in (("--out", args.out), ("--routing-out", args.routing_out)):
-        output_file(out, flag)
-    check_outputs(args.out, args.routing_out, args.overwrite)
-    policy = load_policy(
-        args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
-    )
-    check_method_name(config, args, policy.method.name, variant=noise != 0 or bool(args.force_experts))
-    episodes, chunks = evaluate(
-        policy,
-        args.task,
-        args.seed,
-        settings["trials"],
-        settings["eval_seed_start"],
-        settings["execute"],
-        {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")},
-        settings["randomization"],
-        max_steps=settings["max_steps"],
-        action_noise=noise,
-        batch=settings["batch"],
-    )
-    episodes.insert(0, "method", args.method)
-    episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))
-    if len(chunks):
-        chunks.insert(0, "method", args.method)
-    write_tables({args.routing_out: chunks, args.out: episodes}, args.overwrite)
-    failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
-    print(
-        json.dumps({"task": args.task, "seed": args.seed, "success_rate": float(episodes["success"].mean())})
-        + (f"; {len(failures)} simulator failures, first: {failures[0]}" if failures else "")
-    )

@@ -7,7 +7,7 @@
 OUT receives config.yaml (the resolved configuration and arguments), losses.csv (every
 log_every steps: the total, each loss term and its weight), validation.csv (held-out L_fm in
 raw action units per task, before the first step and then at every checkpoint of a fine-tune,
-at the end of a pretraining; see validation.py),
+at the end of a pretraining; see pamae.training.validation),
 validation_frames.parquet (the final model's val_fm per held-out frame), last.pt (every
 checkpoint_every steps, for --resume) and model.pt (written once, at the end: the run's product).
 
@@ -28,7 +28,7 @@ Devices and processes (docs/gpu.md): `--device auto|cpu|cuda` (auto = cuda when 
 `--precision auto|fp32|bf16` (bf16 autocast of the training forward passes; auto = bf16 on
 cuda); data, generators and checkpoints stay on the CPU, so the CPU path is bitwise unchanged.
 Under torchrun (`torchrun --nproc-per-node N -m pamae train ...`) the N processes split every
-batch (pamae.distributed); rank 0 writes everything. `--until STEP` stops with a checkpoint
+batch (pamae.common.distributed); rank 0 writes everything. `--until STEP` stops with a checkpoint
 (a time-limited cluster job), to be continued with --resume.
 
 Same run or not: every checkpoint records the run's settings (stage, method, seed, sizes, the
@@ -47,17 +47,12 @@ from pathlib import Path
 
 import torch
 
-from pamae.config import (
-    add_config_arguments,
-    existing_dir,
-    existing_file,
-    load_config,
-    non_negative_int,
-)
-from pamae.device import add_device_arguments, resolve_device, resolve_precision
-from pamae.distributed import init_world, shutdown
-from pamae.models.config import BACKBONES
+from pamae.common.config import load_config
+from pamae.common.device import add_device_arguments, resolve_device, resolve_precision
+from pamae.common.distributed import init_world, shutdown
+from pamae.common.settings import add_config_arguments, existing_dir, existing_file, non_negative_int
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import BACKBONES
 from pamae.training.loop import train_run
 
 

@@ -21,9 +21,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.config import ACTION_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.flow import sincos_embedding
 from pamae.models.layers import AdaRMSNorm, Block, RMSNorm
+from pamae.models.model_config import ACTION_DIM, STATE_DIM, ModelConfig, variant_of
 
 
 @dataclass

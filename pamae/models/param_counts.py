@@ -1,4 +1,4 @@
-"""`python -m pamae.models.summary --scale S`: parameter counts of every method at a scale.
+"""`python -m pamae.models.param_counts --scale S`: parameter counts of every method at a scale.
 
 Columns: total parameters, parameters trained in fine-tuning (all of them, unless the scale's
 `train.finetune.backbone` is `frozen`, a diagnostic: then the backbone's are not), the action
@@ -14,10 +14,11 @@ from pathlib import Path
 
 import torch
 
-from pamae.config import add_config_arguments, load_config
-from pamae.controls import trained_methods
-from pamae.models.config import ModelConfig
+from pamae.common.config import load_config
+from pamae.common.controls import trained_methods
+from pamae.common.settings import add_config_arguments
 from pamae.models.methods import MethodConfig
+from pamae.models.model_config import ModelConfig
 from pamae.models.vla import VLA
 
 
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.csv is not None:
         import pandas as pd
 
-        from pamae.atomic import atomic_file
+        from pamae.common.atomic import atomic_file
 
         with atomic_file(args.csv, overwrite=True) as tmp:
             pd.DataFrame(rows).assign(scale=config["scale"]).to_csv(tmp, index=False, float_format="%.4f")

@@ -14,13 +14,14 @@ import ast
 import functools
 from pathlib import Path
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
 # data files that a subpackage's modules read at run time, relative to the package directory
 PACKAGE_DATA = {"tasks": "tasks/assets"}
 
 
 def code_inputs(*modules: str, package_dir: Path = PACKAGE_DIR) -> list[str]:
-    """Sorted paths of every package file that running `modules` (e.g. "pamae.train") executes or reads."""
+    """Sorted paths of every package file that running `modules` (e.g. "pamae.training.train")
+    executes or reads."""
     files = set()
     for module in modules:
         files |= _closure(module, Path(package_dir))
