@@ -134,16 +134,19 @@ $defs:
       processes: {type: integer, minimum: 1, default: 1}
   fraction: {type: number, minimum: 0, maximum: 1}
   weight: {type: number, minimum: 0}
+  # BEGIN generated: method (python -m pamae.models.schema; do not edit)
   method:
     type: object
     additionalProperties: false
     required: [kind]
     properties:
-      # pi0 / pi05; the others are diagnostic variants (pamae.models.model_config.VARIANTS)
-      backbone: {enum: [pi0, pi05, pi05_zscore_actions, pi05_state_expert, pi05_fused_time, pi0_privileged]}
-      kind: {enum: [dense, labeled, progress, pamae, control]}
-      of: {type: string}  # control: the trained method whose checkpoint it evaluates
-      action_noise: {type: number, minimum: 0}  # control: std of the executed arm-action noise
+      backbone:
+        enum: [pi0, pi05, pi05_zscore_actions, pi05_state_expert, pi05_fused_time, pi0_privileged]
+        description: pi0 / pi05; the others are diagnostic variants (model_config.VARIANTS)
+      kind: {enum: [dense, labeled, pamae, progress, control]}
+      of: {type: string, description: "control: the trained method whose checkpoint it evaluates"}
+      action_noise: {type: number, minimum: 0, description: "control: std of the arm-action noise"}
+      lambda_phase: {$ref: "#/$defs/weight"}
       stage1_fraction: {$ref: "#/$defs/fraction"}
       anneal_fraction: {$ref: "#/$defs/fraction"}
       anneal_to: {$ref: "#/$defs/fraction"}
@@ -151,13 +154,9 @@ $defs:
       top_k: {type: integer, minimum: 1}
       param_ratio: {type: number, exclusiveMinimum: 1}
       upcycle_noise: {$ref: "#/$defs/weight"}
-      # prior_primary + prior_secondary < 1 and top_k <= experts (JSON Schema cannot compare two
-      # keys): pamae.common.config.cross_field_problems checks them, with the other rules across
-      # keys
       prior_primary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       prior_secondary: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       lambda_b1: {$ref: "#/$defs/weight"}
-      lambda_phase: {$ref: "#/$defs/weight"}
       lambda_route: {$ref: "#/$defs/weight"}
       lambda_smooth: {$ref: "#/$defs/weight"}
       lambda_lb: {$ref: "#/$defs/weight"}
@@ -168,15 +167,16 @@ $defs:
       - if: {required: [kind], properties: {kind: {const: control}}}
         then: {required: [of, action_noise], propertyNames: {enum: [kind, of, action_noise]}}
         else: {required: [backbone], propertyNames: {not: {enum: [of, action_noise]}}}
+      - if: {properties: {kind: {const: labeled}}}
+        then: {required: [lambda_phase, stage1_fraction, anneal_fraction, anneal_to]}
       - if: {properties: {kind: {const: pamae}}}
         then:
           required: [experts, top_k, param_ratio, upcycle_noise, prior_primary, prior_secondary,
-                     stage1_fraction, anneal_fraction, anneal_to, lambda_b1, lambda_phase, lambda_route,
-                     lambda_smooth, lambda_lb]
-      - if: {properties: {kind: {const: labeled}}}
-        then: {required: [lambda_phase, stage1_fraction, anneal_fraction, anneal_to]}
+                     stage1_fraction, anneal_fraction, anneal_to, lambda_b1, lambda_phase,
+                     lambda_route, lambda_smooth, lambda_lb]
       - if: {properties: {kind: {const: progress}}}
         then: {required: [lambda_progress, lambda_forward, guidance_scale]}
+  # END generated: method
 properties:
   scale: {type: string}
   published_scale: {type: string}
@@ -185,7 +185,9 @@ properties:
     type: array
     minItems: 1
     uniqueItems: true
-    items: {enum: [table_cleaning, drawer_cycle, lid_open, shelf_insert, cup_upright]}
+    # BEGIN generated: tasks (python -m pamae.models.schema; do not edit)
+    items: {enum: [cup_upright, drawer_cycle, lid_open, shelf_insert, table_cleaning]}
+    # END generated: tasks
   eval_seed_start: {type: integer, minimum: 0}
   phase_labels:
     type: object

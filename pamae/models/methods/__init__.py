@@ -6,8 +6,8 @@
     method.params        the kind's hyper-parameters, every one from config.yaml
 
 Adding a method of an existing kind (an ablation, another backbone) is one entry of
-`methods:`; adding a kind is one module with a MethodKind subclass, listed here, and its
-parameters in the config schema.
+`methods:`; adding a kind is one module with a MethodKind subclass, listed here; its
+parameters reach the config schema through `python -m pamae.models.schema`.
 """
 
 from __future__ import annotations

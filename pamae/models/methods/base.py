@@ -4,7 +4,9 @@ A kind (dense, labeled, progress, pamae: one module each, registered in `methods
 owns everything that makes its methods differ:
 
     Params          its hyper-parameters, a dataclass whose fields are read from config.yaml
-                    (no defaults here: the config says every value, the schema checks it)
+                    (no defaults here: the config says every value); each field declares the
+                    JSON Schema of its values (`param`), which pamae.models.schema writes into
+                    the config schema
     build           its action module, which replaces the dense expert after pretraining
     init_from_dense how that module starts from the pretrained dense expert
     new_heads       the module's parameters pretraining does not have (trained at head_lr)
@@ -19,7 +21,7 @@ The fine-tuning loss is L_fm + sum_k lambda_k(step) L_k over the kind's terms
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import torch
@@ -27,6 +29,17 @@ from torch import nn
 
 from pamae.models.action_expert import Conditioning, ExpertOutput
 from pamae.models.model_config import ModelConfig
+
+# the config schema's shared value types ($defs of workflow/schemas/config.schema.yaml)
+WEIGHT = {"$ref": "#/$defs/weight"}  # a loss weight or scale, >= 0
+FRACTION = {"$ref": "#/$defs/fraction"}  # a share of the fine-tuning steps, in [0, 1]
+
+
+def param(schema: dict) -> Any:
+    """A field of a kind's Params: no default (config.yaml gives every value) and the JSON
+    Schema its values must pass (python -m pamae.models.schema writes it into the schema file)."""
+    return field(metadata={"schema": schema})
+
 
 ContextFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 

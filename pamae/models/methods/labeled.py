@@ -10,7 +10,7 @@ from torch import nn
 
 from pamae.common.features import PHI_DIM
 from pamae.models.action_expert import Conditioning, DenseExpert, ExpertOutput, PhaseHead, phase_loss
-from pamae.models.methods.base import MethodKind, PairBatch
+from pamae.models.methods.base import FRACTION, WEIGHT, MethodKind, PairBatch, param
 from pamae.models.methods.schedule import stage2_factor
 from pamae.models.model_config import ModelConfig
 
@@ -36,10 +36,10 @@ class LabeledExpert(DenseExpert):
 
 @dataclass(frozen=True)
 class LabeledParams:
-    lambda_phase: float
-    stage1_fraction: float  # PAMAE's two-stage schedule, with only l_phase non-zero
-    anneal_fraction: float
-    anneal_to: float
+    lambda_phase: float = param(WEIGHT)
+    stage1_fraction: float = param(FRACTION)  # PAMAE's two-stage schedule, with only l_phase non-zero
+    anneal_fraction: float = param(FRACTION)
+    anneal_to: float = param(FRACTION)
 
 
 class Labeled(MethodKind):

@@ -44,7 +44,7 @@ from pamae.models.action_expert import (
     PhaseHead,
     phase_loss,
 )
-from pamae.models.methods.base import MethodKind, PairBatch
+from pamae.models.methods.base import FRACTION, WEIGHT, MethodKind, PairBatch, param
 from pamae.models.methods.schedule import stage2_factor
 from pamae.models.model_config import ACTION_DIM, NUM_PHASES, ModelConfig
 
@@ -274,20 +274,24 @@ def load_balance_loss(pi: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class PamaeParams:
-    experts: int  # M
-    top_k: int  # k
-    param_ratio: float  # action module size / the dense expert's (paper: 450M / 300M)
-    upcycle_noise: float  # relative noise on the upcycled expert projections
-    prior_primary: float  # p^(y) on expert m y (one primary expert per phase)
-    prior_secondary: float  # p^(y) on expert m y + 1; the other M - 2 share the rest
-    stage1_fraction: float
-    anneal_fraction: float
-    anneal_to: float
-    lambda_b1: float  # Stage 1: L_fm + lambda_b1 L_lb
-    lambda_phase: float
-    lambda_route: float
-    lambda_smooth: float
-    lambda_lb: float
+    experts: int = param({"type": "integer", "minimum": 3})  # M
+    top_k: int = param({"type": "integer", "minimum": 1})  # k
+    # action module size / the dense expert's (paper: 450M / 300M)
+    param_ratio: float = param({"type": "number", "exclusiveMinimum": 1})
+    upcycle_noise: float = param(WEIGHT)  # relative noise on the upcycled expert projections
+    # p^(y) on expert m y (one primary expert per phase), and on expert m y + 1; the other M - 2
+    # share the rest. prior_primary + prior_secondary < 1 and top_k <= experts (JSON Schema cannot
+    # compare two keys): pamae.common.config.cross_field_problems checks them
+    prior_primary: float = param({"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1})
+    prior_secondary: float = param({"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 1})
+    stage1_fraction: float = param(FRACTION)
+    anneal_fraction: float = param(FRACTION)
+    anneal_to: float = param(FRACTION)
+    lambda_b1: float = param(WEIGHT)  # Stage 1: L_fm + lambda_b1 L_lb
+    lambda_phase: float = param(WEIGHT)
+    lambda_route: float = param(WEIGHT)
+    lambda_smooth: float = param(WEIGHT)
+    lambda_lb: float = param(WEIGHT)
 
 
 class Pamae(MethodKind):

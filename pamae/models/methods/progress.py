@@ -25,7 +25,7 @@ from pamae.models.action_expert import Conditioning, DenseExpert, ExpertOutput
 from pamae.models.backbone import pool_context
 from pamae.models.flow import predicted_clean
 from pamae.models.layers import MLP
-from pamae.models.methods.base import MethodKind, PairBatch
+from pamae.models.methods.base import WEIGHT, MethodKind, PairBatch, param
 from pamae.models.model_config import ACTION_DIM, ModelConfig
 
 
@@ -79,9 +79,9 @@ def forward_model_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.T
 
 @dataclass(frozen=True)
 class ProgressParams:
-    lambda_progress: float
-    lambda_forward: float
-    guidance_scale: float  # s of the guidance at sampling
+    lambda_progress: float = param(WEIGHT)
+    lambda_forward: float = param(WEIGHT)
+    guidance_scale: float = param(WEIGHT)  # s of the guidance at sampling
 
 
 class Progress(MethodKind):
