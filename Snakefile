@@ -31,6 +31,7 @@ include: "workflow/rules/references.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/validation.smk"
 include: "workflow/rules/video.smk"
+include: "workflow/rules/diagnostics.smk"
 
 
 rule data:

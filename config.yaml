@@ -213,8 +213,8 @@ methods:
   # positive control: sigma from a pilot (docs/protocol.md): 0.05 cost 38% of pi0's successes
   pi0_noisy: {kind: control, of: pi0, action_noise: 0.05}
 
-# Diagnostics (docs/diagnostics.md, `python benchmarks/diagnostics.py`), never in the tables or
-# in `all`: pi0 whose backbone also reads the simulator's object poses (`pamae env-state`), to
+# Diagnostics (docs/diagnostics.md, `snakemake privileged` / `snakemake pi05_study`), never in the
+# tables or in `all`: pi0 whose backbone also reads the simulator's object poses (`pamae env-state`), to
 # measure how perception-bound a scale is, with PAMAE on it as a check of the mechanism where
 # perception is not the limit; and pi0.5 with one of its design choices set as pi0's.
 diagnostics:
@@ -224,6 +224,8 @@ diagnostics:
     pi05_zscore_actions: {backbone: pi05_zscore_actions, kind: dense}
     pi05_state_expert: {backbone: pi05_state_expert, kind: dense}
     pi05_fused_time: {backbone: pi05_fused_time, kind: dense}
+  # pretraining steps of every backbone of `snakemake pi05_study` (fine-tuning as the scale says)
+  pi05_pretrain_steps: 6000
 
 # Rollout videos (`snakemake videos`, `pamae video`): for each of these methods and every task,
 # the first successful and the first failed evaluation trial by trial seed (over the evaluated

@@ -44,6 +44,8 @@ SLOW_TESTS = frozenset(
         "test_config.py::test_every_step_takes_config_and_scale",
         "test_config.py::test_the_config_module_loads_jsonschema_without_the_slow_iri_checker",
         "test_cross_checks.py::test_eval_refuses_a_checkpoint_named_as_another_method_and_an_existing_out",
+        "test_diagnostic_rules.py::test_all_runs_no_study",
+        "test_diagnostic_rules.py::test_the_studies_run_the_workflows_command_lines",
         "test_diagnostics.py::test_privileged_pretrain_finetune_and_inference",
         "test_eval.py::test_action_noise_moves_only_the_arm_and_repeats",
         "test_eval.py::test_batched_trials_equal_trials_run_one_at_a_time",

@@ -22,14 +22,16 @@ from pamae.models.methods import KINDS, MethodConfig
 from pamae.models.model_config import REPORTED_BACKBONES, ModelConfig
 
 torch.set_num_threads(1)
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"  # timing scripts
+STUDIES = BENCHMARKS.parent / "studies"  # one-off analyses
 TASK = "table_cleaning"  # the shortest time limit (150 steps)
 NUMBER = r"(-?\d+(?:\.\d+)?)"
 
 
 def run_script(script: str, *args, cwd: Path) -> list[str]:
     """The script's printed lines; it must exit 0."""
-    command = [sys.executable, str(BENCHMARKS / script), *map(str, args)]
+    folder = BENCHMARKS if (BENCHMARKS / script).exists() else STUDIES
+    command = [sys.executable, str(folder / script), *map(str, args)]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=cwd)
     assert result.returncode == 0, result.stderr[-2000:]
     return result.stdout.splitlines()

@@ -333,17 +333,18 @@ def test_collect_reads_every_setting_of_its_split():
 
 
 def test_every_workflow_rule_has_its_settings():
-    """Every rule of workflow/rules/*.smk but the targets names the step it runs in STEP_READS."""
+    """Every rule of workflow/rules/*.smk but the targets (rules that run nothing) names the step
+    it runs in STEP_READS."""
     import re
 
     from pamae.common.config import REPO_ROOT
     from pamae.common.step_reads import STEP_READS
 
-    rules = set()
-    for path in (REPO_ROOT / "workflow" / "rules").glob("*.smk"):
-        rules |= set(re.findall(r"^rule (\w+):", path.read_text(), re.M))
-    assert rules - {"videos"} == set(STEP_READS)
+    jobs = {}
     for path in (REPO_ROOT / "workflow" / "rules").glob("*.smk"):
         for rule, body in re.findall(r"^rule (\w+):\n((?:    .*\n|\n)*)", path.read_text(), re.M):
-            if rule != "videos":
-                assert f'reads("{rule}"' in body, rule
+            if "    shell:" in body:
+                jobs[rule] = body
+    assert set(jobs) == set(STEP_READS)
+    for rule, body in jobs.items():
+        assert f'reads("{rule}"' in body, rule

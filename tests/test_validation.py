@@ -90,12 +90,12 @@ def test_finetune_logs_validation_and_starts_where_pretraining_ended(stores, tmp
 
 
 def test_expert_specialization_benchmark_runs_at_a_tiny_size(stores, tmp_path):
-    """benchmarks/expert_specialization.py on a tiny PAMAE run: its start row is the run's step 0."""
+    """studies/expert_specialization.py on a tiny PAMAE run: its start row is the run's step 0."""
     root, demos, labels = stores
     config = tiny_config(tmp_path / "config.yaml")
     run_train(config, "pretrain", "pi0", tmp_path / "pre", demos)
     run_train(config, "finetune", "pamae_pi0", tmp_path / "ft", demos, labels, tmp_path / "pre" / "model.pt")
-    command = [sys.executable, str(REPO / "benchmarks" / "expert_specialization.py")]
+    command = [sys.executable, str(REPO / "studies" / "expert_specialization.py")]
     command += ["--policy", str(tmp_path / "ft" / "model.pt"), "--init", str(tmp_path / "pre" / "model.pt")]
     command += ["--demos", *map(str, demos), "--labels", *map(str, labels), "--holdout-episodes", "1"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
@@ -111,14 +111,14 @@ def test_expert_specialization_benchmark_runs_at_a_tiny_size(stores, tmp_path):
 
 
 def test_validation_pairs_benchmark_runs_at_a_tiny_size(stores, tmp_path):
-    """benchmarks/validation_pairs.py: a run's start and end as its validation.csv has them."""
+    """studies/validation_pairs.py: a run's start and end as its validation.csv has them."""
     root, demos, labels = stores
     config = tiny_config(tmp_path / "config.yaml")
     run_train(config, "pretrain", "pi0", tmp_path / "pre", demos)
     for method in ("pi0", "pamae_pi0"):
         out = tmp_path / "runs" / "p" / method / "seed0" / "train"
         run_train(config, "finetune", method, out, demos, labels, tmp_path / "pre" / "model.pt")
-    command = [sys.executable, str(REPO / "benchmarks" / "validation_pairs.py"), str(tmp_path / "runs")]
+    command = [sys.executable, str(REPO / "studies" / "validation_pairs.py"), str(tmp_path / "runs")]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "p: pamae_pi0 - pi0 val_fm = " in result.stdout

@@ -61,12 +61,32 @@ STEP_READS: dict[str, tuple[str, ...]] = {
     "figures": ("methods.*.kind",),
     "validation_report": (),
     "video": (*_TRIAL, "videos.size", "videos.fps"),
+    # the diagnostic studies (workflow/rules/diagnostics.smk): the same steps on other inputs
+    "env_state": (),
+    "pretrain_privileged": ("seed", *_TRAINING, "scale.train.pretrain", "scale.train.validation_episodes"),
+    "finetune_diagnostic": (
+        "diagnostics.methods.{method}",
+        *_TRAINING,
+        "scale.train.finetune",
+        "scale.train.validation_episodes",
+    ),
+    "pi05_config": ("diagnostics.pi05_pretrain_steps",),  # the rest: the config it copies
+    "pi05_pretrain": ("seed", *_TRAINING, "scale.train.pretrain", "scale.train.validation_episodes"),
+    "pi05_finetune": (
+        "methods.{method}",
+        "diagnostics.methods.{method}",
+        *_TRAINING,
+        "scale.train.finetune",
+        "scale.train.validation_episodes",
+    ),
+    "pi05_evaluate": (*_TRIAL, "scale.eval.trials", "scale.eval.batch", "eval_seed_start"),
 }
 
 
 _ORDERED = ("report.table1", "report.table2", "report.references", "methods.*.kind")
 
 
+PRETRAINING = ("pretrain", "pretrain_privileged", "pi05_pretrain")
 _SPLIT_BLOCKS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}
 
 
@@ -76,7 +96,7 @@ def settings_for(
     """The values of the settings `step` reads (STEP_READS), by their key in config.yaml
     (e.g. scales.smoke.train.pretrain); None for a key the config leaves out."""
     keys = list(STEP_READS[step])
-    if step == "pretrain" and config["scales"][scale]["data"].get("pretrain"):
+    if step in PRETRAINING and config["scales"][scale]["data"].get("pretrain"):
         # pretraining on its own split holds nothing out (the workflow passes --holdout-episodes 0)
         keys.remove("scale.train.validation_episodes")
     values = {}

@@ -75,13 +75,22 @@ TRAINED_METHODS = controls.trained_methods(config)
 SEEDS = [config["seed"] + i for i in range(SCALE_CFG["eval"]["seeds"])]
 
 
+# diagnostic methods (docs/diagnostics.md): trained and evaluated by the rules of
+# diagnostics.smk only, never in `all` or the tables; a method of `methods:` wins over one here
+DIAGNOSTIC_METHODS = {
+    name: entry
+    for name, entry in config.get("diagnostics", {}).get("methods", {}).items()
+    if name not in config["methods"]
+}
+
+
 def backbone_of(method):
-    return config["methods"][method]["backbone"]
+    return {**DIAGNOSTIC_METHODS, **config["methods"]}[method]["backbone"]
 
 
 def policy_method(method):
     """The method whose fine-tuned checkpoint `method` evaluates: `of` for a control, else itself."""
-    return controls.policy_method(config, method)
+    return method if method in DIAGNOSTIC_METHODS else controls.policy_method(config, method)
 
 
 def as_json(value):
@@ -128,3 +137,21 @@ def split_name(wildcards):
     if split == "pretrain" and not SCALE_CFG["data"].get("pretrain"):
         raise WorkflowError(f"scales.{SCALE}.data.pretrain is not set: there is no pretraining split")
     return split
+
+
+# ----- the diagnostic studies (diagnostics.smk) -----
+
+
+def env_state_files(split):
+    return expand(f"{RESULTS}/env_state/{split}/{{task}}.parquet", task=TASKS)
+
+
+def env_state_flag(wildcards, input):
+    return f"--env-state {' '.join(input.env_state)}" if input.get("env_state") else ""
+
+
+def pi05_config_text(wildcards):
+    """The resolved config with every pretraining `steps` of the scale set to the study's."""
+    study = yaml.safe_load(_resolved)
+    study["scales"][SCALE]["train"]["pretrain"]["steps"] = int(wildcards.steps)
+    return yaml.safe_dump(study, sort_keys=False)

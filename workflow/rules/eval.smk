@@ -1,5 +1,11 @@
 # Seeded closed-loop rollouts: every method x seed x task on the same trial states. A positive
 # control (kind control) evaluates the checkpoint of the method it is `of`, with action noise.
+# the evaluation command line, shared with the diagnostic studies (diagnostics.smk)
+EVAL_SHELL = (
+    "pamae eval --config {params.config} --scale {params.scale} --policy {input.train}/model.pt"
+    " --method {wildcards.method} --task {wildcards.task} --seed {wildcards.seed} --device {params.device}"
+    " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
+)
 
 
 rule evaluate:
@@ -23,9 +29,7 @@ rule evaluate:
     resources:
         **resources_of("evaluate"),
     shell:
-        "pamae eval --config {params.config} --scale {params.scale} --policy {input.train}/model.pt"
-        " --method {wildcards.method} --task {wildcards.task} --seed {wildcards.seed} --device {params.device}"
-        " --out {output.episodes} --routing-out {output.routing} > {log} 2>&1"
+        EVAL_SHELL
 
 
 rule method_summary:

@@ -16,6 +16,20 @@ PROCESSES = SCALE_CFG["train"]["processes"]
 TRAIN_COMMAND = (
     "pamae train" if PROCESSES == 1 else f"torchrun --standalone --nproc-per-node {PROCESSES} -m pamae train"
 )
+# The training command lines, shared with the diagnostic studies (diagnostics.smk): a rule gives
+# `env_state` ("" or `--env-state FILE...`, the privileged backbones' object state) and the
+# config its job reads.
+PRETRAIN_SHELL = (
+    "{params.command} --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
+    " --scale {params.scale} --demos {input.demos} {params.env_state} --out {output} --overwrite {params.holdout}"
+    " --device {params.device} --work-dir {params.work_dir} > {log} 2>&1"
+)
+FINETUNE_SHELL = (
+    "{params.command} --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
+    " --config {params.config} --scale {params.scale} --init {input.pretrained}/model.pt"
+    " --demos {input.demos} --labels {input.labels} {params.env_state} --out {output} --overwrite"
+    " --device {params.device} --work-dir {params.work_dir} > {log} 2>&1"
+)
 
 
 rule pretrain:
@@ -33,6 +47,7 @@ rule pretrain:
         settings=reads("pretrain"),
         seed=config["seed"],
         holdout=PRETRAIN_HOLDOUT,
+        env_state="",
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/pretrain/{w.backbone}",
@@ -45,9 +60,7 @@ rule pretrain:
     resources:
         **resources_of("pretrain"),
     shell:
-        "{params.command} --stage pretrain --method {wildcards.backbone} --seed {params.seed} --config {params.config}"
-        " --scale {params.scale} --demos {input.demos} --out {output} --overwrite {params.holdout}"
-        " --device {params.device} --work-dir {params.work_dir} > {log} 2>&1"
+        PRETRAIN_SHELL
 
 
 rule finetune:
@@ -64,6 +77,7 @@ rule finetune:
         config=RESOLVED_CONFIG,
         scale=SCALE,
         settings=lambda w: reads("finetune", method=w.method),
+        env_state="",
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/finetune/{w.method}/seed{w.seed}",
@@ -76,7 +90,4 @@ rule finetune:
     resources:
         **resources_of("finetune"),
     shell:
-        "{params.command} --stage finetune --method {wildcards.method} --seed {wildcards.seed}"
-        " --config {params.config} --scale {params.scale} --init {input.pretrained}/model.pt"
-        " --demos {input.demos} --labels {input.labels} --out {output} --overwrite --device {params.device}"
-        " --work-dir {params.work_dir} > {log} 2>&1"
+        FINETUNE_SHELL

@@ -225,6 +225,7 @@ properties:
         type: object
         propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
         additionalProperties: {$ref: "#/$defs/method"}
+      pi05_pretrain_steps: {type: integer, minimum: 1}  # snakemake pi05_study (diagnostics.smk)
   # the report's tables: which methods, in this order, under these names (method -> label);
   # every name must be a method of `methods:`
   report:

@@ -1,6 +1,6 @@
 """Open-loop replay: how often do a recorded demo's actions, replayed blind, solve the eval states?
 
-    python benchmarks/replay_demos.py [--demos results/cpu/demos] [--replays 3] [--trials 10]
+    python studies/replay_demos.py [--demos results/cpu/demos] [--replays 3] [--trials 10]
 
 A calibration of what a scale's task randomization leaves to the policy: when replaying one
 demo without looking solves most evaluation trial states, the scenes barely differ, and a

@@ -1,6 +1,6 @@
 """Do PAMAE's experts specialize, and does the router's choice matter? (prints figures)
 
-    python benchmarks/expert_specialization.py --policy RUN/model.pt --init PRETRAIN/model.pt \
+    python studies/expert_specialization.py --policy RUN/model.pt --init PRETRAIN/model.pt \
         --demos results/cpu/rendered/* --labels results/cpu/labels/* [--holdout-episodes 6]
 
 On the held-out validation frames of the fine-tuning demos (the same frames, noise and tau as

@@ -1,6 +1,6 @@
 """How far policies get through a task's ordered sub-goals in its evaluation trials (prints counts).
 
-    python benchmarks/subgoals.py --task lid_open \
+    python studies/subgoals.py --task lid_open \
         --policy pi0=results/cpu/methods/pi0/seed0/train/model.pt \
         --policy pamae_pi0=results/cpu/methods/pamae_pi0/seed0/train/model.pt [--trials 50] [--seed 0]
 

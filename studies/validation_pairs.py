@@ -1,6 +1,6 @@
 """Validation L_fm of fine-tuning runs side by side, and paired differences (prints figures).
 
-    python benchmarks/validation_pairs.py RUN_ROOT [--base pi0 --other pamae_pi0] [--all-seeds]
+    python studies/validation_pairs.py RUN_ROOT [--base pi0 --other pamae_pi0] [--all-seeds]
 
 RUN_ROOT holds runs as RUN_ROOT/{protocol}/{method}/seed0/train (as docs/protocol.md's study
 laid them out; a results/{scale}/methods folder works too, with protocol = "methods"). For each

@@ -1,6 +1,6 @@
 """Where does a policy leave the demonstration? Closed loop from a demo's own start state.
 
-    python benchmarks/closed_loop_vs_demo.py --policy results/cpu/methods/pi0/seed0/train/model.pt \
+    python studies/closed_loop_vs_demo.py --policy results/cpu/methods/pi0/seed0/train/model.pt \
         [--task shelf_insert] [--episode 0] [--every 10] [--max-steps N]
 
 Runs the policy as `pamae eval` does (chunks of H, the first `--execute` executed) from the

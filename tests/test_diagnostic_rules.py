@@ -1,0 +1,50 @@
+"""The diagnostic studies are workflow rules (workflow/rules/diagnostics.smk): their jobs run the
+workflow's own training and evaluation command lines, the privileged ones with the object state,
+and `all` runs none of them (a dry run of the smoke DAG)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def dry_run(tmp_path: Path, *targets: str) -> str:
+    command = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO_ROOT / "Snakefile")]
+    command += ["--directory", str(tmp_path), "--cores", "1", "-n", "-p", *targets, "--config", "scale=smoke"]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return result.stdout
+
+
+def shells(out: str, pattern: str) -> list[str]:
+    return re.findall(rf"^Shell command: ({pattern}.*)$", out, re.M)
+
+
+def test_the_studies_run_the_workflows_command_lines(tmp_path):
+    out = dry_run(tmp_path, "privileged", "pi05_study")
+    counts = dict(re.findall(r"^(\w+)\s+(\d+)$", out, re.M))
+    assert counts["env_state"] == "10"  # both splits x 5 tasks
+    assert counts["pretrain_privileged"] == "1" and counts["finetune_diagnostic"] == "2"
+    assert counts["pi05_pretrain"] == counts["pi05_finetune"] == "5" and counts["pi05_evaluate"] == "25"
+    train = shells(out, "pamae train ")
+    privileged = [
+        s for s in train if "--method pi0_privileged " in s or "--method pamae_pi0_privileged " in s
+    ]
+    assert len(privileged) == 3 and all("--env-state results/smoke/env_state/" in s for s in privileged)
+    assert not any("--env-state" in s for s in train if s not in privileged)
+    study = [s for s in train if "diagnostics/pi05_steps" in s]
+    assert len(study) == 10
+    assert all("--config results/smoke/diagnostics/pi05_steps6000/config.yaml" in s for s in study)
+    evals = shells(out, "pamae eval ")
+    assert any("--method pamae_pi0_privileged " in s for s in evals)
+    assert sum("diagnostics/pi05_steps6000/methods/pi05_fused_time/" in s for s in evals) == 5
+
+
+def test_all_runs_no_study(tmp_path):
+    out = dry_run(tmp_path, "all")
+    assert not re.search(r"^(env_state|pretrain_privileged|finetune_diagnostic|pi05_\w+)\s+\d+$", out, re.M)
+    assert "privileged" not in "\n".join(shells(out, "pamae "))
