@@ -61,12 +61,18 @@ scales:
     data:
       demos_per_task: 60
       demo_seed_start: 0
-      max_attempts_factor: 2
       image_size: 84
       # continuous task ranges (object poses, fixture jitter) shrunk to 10% about their middle:
       # at the full ranges the cpu-scale policies succeeded in 0 of 150 rollouts, at 20% pi0
       # averaged 18% with three tasks at 0% (README)
       randomization: 0.1
+      # DART (docs/protocol.md, "Closed-loop competence on one task"): the fine-tuning demos are
+      # collected with N(0, 0.1^2) noise on the executed arm actions and the expert's own
+      # corrections recorded; a Drawer-Cycle pi0 trained on such demos solved 18-19 of 20 trials
+      # where clean demos gave 0-1. 0.1, not 0.2: at 0.2 Shelf-Insert's expert kept 3% of its
+      # attempts; at 0.1 every expert keeps at least 69%, hence 3 attempts per demo kept
+      dart_noise: 0.1
+      max_attempts_factor: 3
       # pretraining reads its own, disjoint and broader split (other seeds, the full task ranges):
       # pretrained on the fine-tuning demos themselves, fine-tuning had nothing left to learn and
       # every method stayed the pretrained model (docs/protocol.md)
@@ -83,10 +89,12 @@ scales:
     train:
       # 24000 pretraining steps (~13 epochs of the 5 tasks' frames): at 6000 pi0 solved 3 of 50
       # seed-0 trials, at 12000 7 of 50 (README); the policies failed even on demo start states
-      pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200}
+      pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200, ema_decay: 0.999}
       # 3000 fine-tuning steps: validation L_fm of pi0 fell 30% from the broad pretraining's and was
       # still falling (docs/protocol.md)
-      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, backbone_lr: 1.0e-4, warmup_steps: 100}
+      # EMA of the weights (0.999), scored and evaluated: never worse than the raw weights in the
+      # single-task study, +0.10 staged progress on clean demos (docs/protocol.md)
+      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, backbone_lr: 1.0e-4, warmup_steps: 100, ema_decay: 0.999}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 500
