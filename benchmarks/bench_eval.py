@@ -36,7 +36,7 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
-import pamae.evaluation.eval
+import pamae.evaluation.engine
 from pamae.common.config import load_config
 from pamae.evaluation.engine import evaluate
 from pamae.models.policy import Policy, load_policy
@@ -94,7 +94,7 @@ def timed(seconds: dict[str, float]):
     patched += [(PamaeTask, "robosuite_camera_images", "rendering")]
     patched += [
         (Policy, "predict_chunks", "policy inference"),
-        (pamae.evaluation.eval, "make_eval_envs", "env building"),
+        (pamae.evaluation.engine, "make_eval_envs", "env building"),
     ]
     originals, running = [], set()
     for owner, name, label in patched:

@@ -109,6 +109,7 @@ def test_control_keys_are_checked(config):
 
 def test_overlapping_seed_ranges_are_refused(tmp_path):
     config = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    config["scales"]["cpu"]["data"]["max_attempts_factor"] = 2  # 60 demos: env seeds 0..119
     config["scales"]["cpu"]["data"]["pretrain"]["demo_seed_start"] = 100  # inside the demos' 0..119
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(config))
@@ -287,8 +288,10 @@ def test_settings_for_names_each_key_as_config_yaml_writes_it(config):
         "scales.cpu.data.pretrain.demo_seed_start": 500000,
         "scales.cpu.data.pretrain.randomization": 1.0,
         "scales.cpu.data.pretrain.dart_noise": 0,
-        "scales.cpu.data.max_attempts_factor": 2,
+        "scales.cpu.data.max_attempts_factor": 3,
     }
+    # the fine-tuning split's own block: DART demos at the cpu scale, the pretraining split clean
+    assert settings_for("collect", loaded, "cpu", split="demos")["scales.cpu.data.dart_noise"] == 0.1
     evaluate = settings_for("evaluate", loaded, "cpu", method="pi0_noisy")
     assert evaluate["methods.pi0_noisy.action_noise"] == 0.05 and evaluate["scales.cpu.eval.trials"] == 50
     assert settings_for("evaluate", loaded, "cpu", method="pi0")["methods.pi0.action_noise"] is None

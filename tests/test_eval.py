@@ -102,6 +102,7 @@ def test_expert_policy_succeeds_through_the_eval_loop():
         env, ExpertPolicy(env), env_seed=3, execute=1, max_steps=get_task(TASK).env_cls.default_horizon
     )
     assert log.success and log.failure == ""
+    assert log.progress == 1.0  # success is the end of the sub-goal chain
     assert len(log.chunks) == log.steps  # one re-plan per step with E = 1
     rows = chunk_rows(log, {"task": TASK}, THRESHOLDS)
     assert {row["phase"] for row in rows} == {0, 1, 2}
@@ -126,6 +127,15 @@ def test_zero_policy_times_out_and_logs_every_chunk():
     assert episodes["env_seed"].tolist() == [502, 503]  # start + seed * trials + trial
     assert not episodes["success"].any() and (episodes["steps"] == horizon).all()
     assert (episodes["failure"] == "").all()
+    # holding still, a trial never gets past the first sub-goal's reaching term: its progress is
+    # about the start state's (the arm settles a little under zero actions)
+    env = make_env(TASK, randomization=FULL, observations=False)
+    for env_seed, progress in zip(episodes["env_seed"], episodes["progress"], strict=True):
+        env.reset_episode(int(env_seed))
+        start = env.shaped_reward()
+        assert 0.0 < progress < 1.0 / (len(env.reward_stages()) + 1)
+        assert progress == pytest.approx(start, abs=0.02)
+    env.close()
     per_episode = chunks.groupby("trial")["chunk"].count()
     assert (per_episode == int(np.ceil(horizon / 3))).all()
     first = chunks.iloc[:3]
@@ -236,7 +246,7 @@ def test_zero_action_noise_changes_nothing(executed):
     pd.testing.assert_frame_equal(episodes, today_episodes)
     pd.testing.assert_frame_equal(chunks, today_chunks)
     assert episodes.columns.tolist() == [
-        "task", "seed", "trial", "env_seed", "success", "steps", "failure", "action_noise"
+        "task", "seed", "trial", "env_seed", "success", "steps", "failure", "progress", "action_noise"
     ]  # fmt: skip
     assert (episodes["action_noise"] == 0.0).all()
     for actions, env_seed in zip(executed[2:], episodes["env_seed"], strict=True):

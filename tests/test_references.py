@@ -77,6 +77,7 @@ def test_the_expert_solves_its_own_trial_states_at_low_randomization():
     episodes = reference_episodes("expert", TASK, 0, 2, 1_000_000, LOW)
     assert episodes["success"].all() and (episodes["failure"] == "").all()
     assert (episodes["method"] == "expert").all() and (episodes["steps"] < 400).all()
+    assert (episodes["progress"] == 1.0).all()  # success ends the sub-goal chain
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +94,12 @@ def test_a_demo_replayed_on_its_own_start_state_succeeds_where_it_did(demo_store
     # trial 0 of seed 0 starts from the demo's own seed: the replay is exact
     replayed = reference_episodes("replay", TASK, 0, 1, int(demo["seed"]), LOW, replayed=actions)
     assert replayed["success"].tolist() == [True] and replayed["steps"].tolist() == [len(actions)]
+    assert replayed["progress"].tolist() == [1.0]
+    # stopped after its first third, the same replay is part way along the chain
+    cut = reference_episodes(
+        "replay", TASK, 0, 1, int(demo["seed"]), LOW, replayed=actions[: len(actions) // 3]
+    )
+    assert not cut["success"].any() and 0.0 < cut["progress"].iloc[0] < 1.0
     # the command replays it on the evaluation's own trial states (a demo seed is refused there)
     out = tmp_path / "replay.parquet"
     args = ["--scale", "smoke", "--reference", "replay", "--task", TASK, "--seed", "0", "--trials", "1"]

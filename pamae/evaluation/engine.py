@@ -54,6 +54,9 @@ class EpisodeLog:
     success: bool = False
     steps: int = 0
     failure: str = ""
+    # the furthest point reached on the task's chain of sub-goals (`PamaeTask.shaped_reward`,
+    # 1 at success): a graded closed-loop signal that still tells apart policies that all fail
+    progress: float = 0.0
     gripper: list[float] = field(default_factory=list)
     eef_pos: list[np.ndarray] = field(default_factory=list)
     chunks: list[dict] = field(default_factory=list)
@@ -162,6 +165,7 @@ class Trial:
             if fault is not None:
                 self.fail(f"physics: {fault}, step {log.steps - 1}")
                 return
+            log.progress = max(log.progress, 1.0 if info["success"] else env.shaped_reward())
             if info["success"]:
                 log.success = True
                 break
@@ -345,6 +349,7 @@ def evaluate(
                 "success": log.success,
                 "steps": log.steps,
                 "failure": log.failure,
+                "progress": float(log.progress),
                 "action_noise": float(action_noise),
             }
         )

@@ -12,7 +12,8 @@ SIGMA defaults to the config's methods.<method>.action_noise (0 for a method tha
 
 Outputs (Parquet, written atomically):
     --out          one row per episode: task, seed, trial, env_seed, success, steps, failure,
-                   action_noise (SIGMA), forced_experts ("2,3,0"; "" when routing is free)
+                   progress (the furthest point of the task's sub-goal chain reached, 1 at
+                   success), action_noise (SIGMA), forced_experts ("2,3,0"; "" when routing is free)
     --routing-out  one row per chunk: episode keys, chunk index, start step, router weights
                    averaged over flow steps, dominant expert, g_t, eef position and the
                    post-hoc phase label at the chunk's first step (same labeler as training)

@@ -59,6 +59,7 @@ class ReferenceEpisode:
     success: bool
     steps: int
     failure: str = ""
+    progress: float = 0.0  # the furthest point of the task's sub-goal chain, as evaluation records it
 
 
 @dataclass(frozen=True)
@@ -92,23 +93,31 @@ def replay_episode(env: PamaeTask, actions: np.ndarray, env_seed: int, max_steps
     counts_at_reset = warning_counts(mj_data(env.sim))
     hold = np.zeros(actions.shape[1])
     hold[-1] = actions[-1, -1]
+    progress = 0.0
     for t in range(max_steps):
         action = np.asarray(actions[t] if t < len(actions) else hold, dtype=np.float64)
         _, _, _, info = env.step(action)
         fault = physics_fault(mj_data(env.sim), counts_at_reset, action)
         if fault is not None:
-            return ReferenceEpisode(False, t + 1, f"physics: {fault}, step {t}")
+            return ReferenceEpisode(False, t + 1, f"physics: {fault}, step {t}", progress)
         if info["success"]:
-            return ReferenceEpisode(True, t + 1)
-    return ReferenceEpisode(False, max_steps)
+            return ReferenceEpisode(True, t + 1, progress=1.0)
+        progress = max(progress, env.shaped_reward())
+    return ReferenceEpisode(False, max_steps, progress=progress)
 
 
 def expert_episode(env: PamaeTask, expert: ScriptedExpert, env_seed: int, max_steps: int) -> ReferenceEpisode:
     """The task's scripted expert (built on `env`) in closed loop from the trial state of `env_seed`."""
-    record = run_expert_episode(env, expert, env_seed, max_steps=max_steps)
+    reached = [0.0]
+
+    def track(info: dict) -> None:
+        reached[0] = max(reached[0], 1.0 if info["success"] else env.shaped_reward())
+
+    record = run_expert_episode(env, expert, env_seed, max_steps=max_steps, on_step=track)
     if record.mujoco_warnings:
-        return ReferenceEpisode(False, record.length, f"physics: {record.mujoco_warnings} MuJoCo warnings")
-    return ReferenceEpisode(record.success, record.length)
+        failure = f"physics: {record.mujoco_warnings} MuJoCo warnings"
+        return ReferenceEpisode(False, record.length, failure, reached[0])
+    return ReferenceEpisode(record.success, record.length, progress=reached[0])
 
 
 def demo_actions(store_dir: Path, episode: int | None = None) -> tuple[int, np.ndarray]:
@@ -164,6 +173,7 @@ def reference_episodes(
                     "success": result.success,
                     "steps": result.steps,
                     "failure": result.failure,
+                    "progress": float(result.progress),
                     "action_noise": 0.0,
                     "forced_experts": "",
                 }

@@ -6,6 +6,7 @@ gripper opening g_t, the expert's stage) and action t itself, as LeRobot frames 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,8 +73,10 @@ def run_expert_episode(
     seed: int,
     max_steps: int | None = None,
     action_noise: float = 0.0,
+    on_step: Callable[[dict], None] | None = None,
 ) -> EpisodeRecord:
-    """Reset to `seed`, let the expert act until success or `max_steps`, record every frame.
+    """Reset to `seed`, let the expert act until success or `max_steps`, record every frame;
+    `on_step(info)`, if given, reads the env after each step (it must not change it).
 
     `action_noise` > 0 collects as DART does (Laskey et al. 2017): the env executes the expert's
     action plus N(0, action_noise^2) on the arm dims, while the frame records the expert's own
@@ -102,6 +105,8 @@ def run_expert_episode(
         if rng is not None:
             action = dart_perturbation(action, rng.normal(0.0, action_noise, size=6))
         _, _, _, info = env.step(action.astype(np.float64))
+        if on_step is not None:
+            on_step(info)
         if info["success"]:
             record.success = True
             break
