@@ -165,7 +165,7 @@ class Trial:
             if fault is not None:
                 self.fail(f"physics: {fault}, step {log.steps - 1}")
                 return
-            log.progress = max(log.progress, 1.0 if info["success"] else env.shaped_reward())
+            log.progress = max(log.progress, env.progress(info["success"]))
             if info["success"]:
                 log.success = True
                 break

@@ -100,9 +100,9 @@ def replay_episode(env: PamaeTask, actions: np.ndarray, env_seed: int, max_steps
         fault = physics_fault(mj_data(env.sim), counts_at_reset, action)
         if fault is not None:
             return ReferenceEpisode(False, t + 1, f"physics: {fault}, step {t}", progress)
+        progress = max(progress, env.progress(info["success"]))
         if info["success"]:
-            return ReferenceEpisode(True, t + 1, progress=1.0)
-        progress = max(progress, env.shaped_reward())
+            return ReferenceEpisode(True, t + 1, progress=progress)
     return ReferenceEpisode(False, max_steps, progress=progress)
 
 
@@ -111,7 +111,7 @@ def expert_episode(env: PamaeTask, expert: ScriptedExpert, env_seed: int, max_st
     reached = [0.0]
 
     def track(info: dict) -> None:
-        reached[0] = max(reached[0], 1.0 if info["success"] else env.shaped_reward())
+        reached[0] = max(reached[0], env.progress(info["success"]))
 
     record = run_expert_episode(env, expert, env_seed, max_steps=max_steps, on_step=track)
     if record.mujoco_warnings:

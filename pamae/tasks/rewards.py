@@ -52,6 +52,11 @@ class StagedReward:
         """`staged_progress` of the task's `reward_stages()` (success itself is not checked)."""
         return staged_progress(self.reward_stages())
 
+    def progress(self, success: bool) -> float:
+        """How far along the chain of sub-goals the episode is now: 1 at success, else
+        `shaped_reward()` (what evaluation records as an episode's furthest point)."""
+        return 1.0 if success else self.shaped_reward()
+
     def reward_stages(self) -> list[float | None]:
         """Progress in [0, 1] of each sub-goal, in the expert's order (None: not reached yet)."""
         return []
