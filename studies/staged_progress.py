@@ -72,6 +72,9 @@ def snapshot(args: argparse.Namespace) -> list[Path]:
 
 def compare(args: argparse.Namespace) -> str:
     rows = {row["name"]: row for row in map(json.loads, args.results.read_text().splitlines())}
+    missing = [name for name in (args.a, args.b) if name not in rows]
+    if missing:
+        raise SystemExit(f"{args.results}: no line named {', '.join(missing)}; it has {', '.join(rows)}")
     a, b = (np.array(rows[name]["progress"]) for name in (args.a, args.b))
     won, lost = int(((a >= 1) & (b < 1)).sum()), int(((a < 1) & (b >= 1)).sum())
     difference = a - b
