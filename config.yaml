@@ -90,11 +90,12 @@ scales:
       # 24000 pretraining steps (~13 epochs of the 5 tasks' frames): at 6000 pi0 solved 3 of 50
       # seed-0 trials, at 12000 7 of 50 (README); the policies failed even on demo start states
       pretrain: {steps: 24000, batch_size: 32, lr: 5.0e-4, warmup_steps: 200, ema_decay: 0.999}
-      # 3000 fine-tuning steps: validation L_fm of pi0 fell 30% from the broad pretraining's and was
-      # still falling (docs/protocol.md)
+      # 6000 fine-tuning steps (2.8 epochs of the 5 tasks' frames): at 3000, validation L_fm of the
+      # fully fine-tuned pi0 still fell 2.3% over the last 500 steps, and single-task pi0 needed
+      # about 11 epochs of DART demos to solve Drawer-Cycle (docs/protocol.md)
       # EMA of the weights (0.999), scored and evaluated: never worse than the raw weights in the
       # single-task study, +0.10 staged progress on clean demos (docs/protocol.md)
-      finetune: {steps: 3000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, backbone_lr: 1.0e-4, warmup_steps: 100, ema_decay: 0.999}
+      finetune: {steps: 6000, batch_size: 32, lr: 3.0e-4, head_lr: 3.0e-3, backbone_lr: 1.0e-4, warmup_steps: 100, ema_decay: 0.999}
       weight_decay: 0.01
       grad_clip: 1.0
       checkpoint_every: 500
@@ -115,7 +116,7 @@ scales:
       collect: {mem_mb: 2000, runtime: 30}
       render: {mem_mb: 4000, runtime: 40}
       pretrain: {mem_mb: 8000, runtime: 150}
-      finetune: {mem_mb: 6000, runtime: 30}
+      finetune: {mem_mb: 6000, runtime: 120}
       evaluate: {mem_mb: 4000, runtime: 20}
       video: {mem_mb: 4000, runtime: 20}
   paper:

@@ -5,20 +5,24 @@ docs/protocol.md).
     python studies/staged_progress.py eval CKPT --task drawer_cycle --trials 20 [--execute 8]
         [--flow-steps N] [--zero-noise] >> results.jsonl
     python studies/staged_progress.py snapshot RUN/last.pt --out SNAPSHOTS
+    python studies/staged_progress.py watch WORK_DIR --steps 1500 3000 --out SNAPSHOTS
     python studies/staged_progress.py compare results.jsonl A B
 
 `eval` prints one JSON line: success count and each trial's progress (the furthest point on the
 task's sub-goal chain, `pamae eval`'s `progress` column). `snapshot` turns an intermediate
 last.pt into evaluable checkpoints, raw_STEP.pt and (when the run keeps one) ema_STEP.pt, for a
-success-against-training curve from one run. `compare` pairs two lines (selected by their
-`name`) trial by trial: b, c and the exact McNemar p of success, and the mean progress
-difference with a sign-flip p (100k flips of a generator seeded 0).
+success-against-training curve from one run; `watch` snapshots a running job's last.pt (the
+workflow's --work-dir) as each of --steps is checkpointed, and returns once all are taken.
+`compare` pairs two lines (selected by their `name`) trial by trial: b, c and the exact
+McNemar p of success, and the mean progress difference with a sign-flip p
+(100k flips of a generator seeded 0).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +31,7 @@ import torch
 from pamae.common.heap import frozen_heap
 from pamae.evaluation.engine import make_eval_envs, run_episodes
 from pamae.evaluation.references import time_limit, trial_env_seeds
-from pamae.models.checkpoint import DIGESTS_KEY, load_checkpoint, save_checkpoint
+from pamae.models.checkpoint import DIGESTS_KEY, CheckpointError, load_checkpoint, save_checkpoint
 from pamae.models.policy import load_policy
 from pamae.reporting.metrics import mcnemar_exact
 
@@ -70,6 +74,28 @@ def snapshot(args: argparse.Namespace) -> list[Path]:
     return written
 
 
+def watch(args: argparse.Namespace) -> list[Path]:
+    """Poll WORK_DIR/last.pt (rewritten every checkpoint_every steps) and snapshot it at --steps."""
+    wanted, written, seen = set(args.steps), [], None
+    last = args.work_dir / "last.pt"
+    while wanted:
+        if last.exists() and (stamp := last.stat().st_mtime_ns) != seen:
+            seen = stamp
+            try:
+                step = int(load_checkpoint(last)["step"])
+            except (CheckpointError, KeyError):
+                continue  # replaced while read: the next poll reads the new one
+            if step in wanted:
+                args.last = last
+                written += snapshot(args)
+                wanted.discard(step)
+                print(f"step {step}: {written[-1]}", flush=True)
+            elif wanted and step > max(wanted):
+                raise SystemExit(f"{last} is at step {step}, past {sorted(wanted)}: missed")
+        time.sleep(args.poll)
+    return written
+
+
 def compare(args: argparse.Namespace) -> str:
     rows = {row["name"]: row for row in map(json.loads, args.results.read_text().splitlines())}
     missing = [name for name in (args.a, args.b) if name not in rows]
@@ -105,6 +131,11 @@ def main() -> None:
     snap = commands.add_parser("snapshot")
     snap.add_argument("last", type=Path)
     snap.add_argument("--out", type=Path, required=True)
+    watching = commands.add_parser("watch")
+    watching.add_argument("work_dir", type=Path)
+    watching.add_argument("--steps", type=int, nargs="+", required=True)
+    watching.add_argument("--out", type=Path, required=True)
+    watching.add_argument("--poll", type=float, default=10.0, help="seconds between looks")
     pair = commands.add_parser("compare")
     pair.add_argument("results", type=Path)
     pair.add_argument("a")
@@ -114,6 +145,8 @@ def main() -> None:
         print(json.dumps(evaluate(args)))
     elif args.command == "snapshot":
         print("\n".join(map(str, snapshot(args))))
+    elif args.command == "watch":
+        watch(args)
     else:
         print(compare(args))
 

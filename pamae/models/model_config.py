@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 
 from pamae.common.features import ACTION_DIM, ENV_STATE_DIM, NUM_PHASES, STATE_DIM  # noqa: F401 - re-exported for the models
+from pamae.common.registry import lookup
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,7 @@ REPORTED_BACKBONES = ("pi0", "pi05")  # the paper's two; the others are diagnost
 
 
 def variant_of(backbone: str) -> Variant:
-    if backbone not in VARIANTS:
-        raise KeyError(f"unknown backbone {backbone!r}; expected one of {', '.join(VARIANTS)}")
-    return VARIANTS[backbone]
+    return lookup(VARIANTS, backbone, "backbone")
 
 
 @dataclass(frozen=True)

@@ -38,16 +38,11 @@ class VLA(nn.Module):
         self.register_buffer("phi_mean", torch.zeros(PHI_DIM))  # training-set mean of phi_t
         self.register_buffer("phi_std", torch.ones(PHI_DIM))  # and its std (floored)
 
-    def encode(
-        self,
-        images: torch.Tensor,
-        tokens: torch.Tensor,
-        state: torch.Tensor,
-        env_state: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """h_t = f_enc(o_t, l, s_t) with its token mask; state is normalized, env_state (the
-        privileged object state) is read by privileged variants only."""
-        return self.backbone(images, tokens, state, env_state)
+    def encode(self, *observation: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """h_t = f_enc(o_t, l, s_t) with its token mask, from (images, tokens, state[, env_state])
+        as Backbone.forward takes them: state normalized, env_state (the privileged object
+        state) read by privileged variants only."""
+        return self.backbone(*observation)
 
     @property
     def needs_env_state(self) -> bool:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import torch
@@ -115,30 +116,22 @@ def write_checkpoint(path: Path, payload: dict) -> None:
         raise write_failure(path, err) from err
 
 
-def train_run(
-    args: argparse.Namespace,
-    config: dict,
-    scale: str,
-    method: MethodConfig,
-    train: dict,
-    device: torch.device,
-    dtype: torch.dtype | None,
-    world: World,
-) -> None:
-    """Train, the main process holding the locks of OUT (and --work-dir) throughout, so a
-    second writer of OUT is refused before it removes or stages anything; a run that fails
-    leaves its checkpoint or nothing (failures)."""
+@contextmanager
+def guarded_run(args: argparse.Namespace, world: World) -> Iterator[UnfinishedRun]:
+    """The main process holds the locks of OUT (and --work-dir) throughout, so a second writer
+    of OUT is refused before it removes or stages anything; a run that fails leaves its
+    checkpoint or nothing (failures). Yields the record of what the run has staged."""
     unfinished = UnfinishedRun()
     with run_locks(args) if world.main else nullcontext():
         try:
-            _train_run(args, config, scale, method, train, device, dtype, world, unfinished)
+            yield unfinished
         except BaseException as err:
             if world.main:
                 unfinished.discard(err)
             raise
 
 
-def _train_run(
+def train_run(
     args: argparse.Namespace,
     config: dict,
     scale: str,
@@ -149,6 +142,7 @@ def _train_run(
     world: World,
     unfinished: UnfinishedRun,
 ) -> None:
+    """Train inside guarded_run, which gives `unfinished`."""
     cfg = ModelConfig.from_config(config, scale)
     init = load_checkpoint(args.init) if args.stage == "finetune" else None
     if init is not None:

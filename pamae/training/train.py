@@ -53,7 +53,7 @@ from pamae.common.distributed import init_world, shutdown
 from pamae.common.settings import add_config_arguments, existing_dir, existing_file, non_negative_int
 from pamae.models.methods import MethodConfig
 from pamae.models.model_config import BACKBONES
-from pamae.training.loop import train_run
+from pamae.training.loop import guarded_run, train_run
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -178,8 +178,8 @@ def run(args: argparse.Namespace) -> None:
     try:
         if world.distributed and device.type == "cuda":
             device = torch.device("cuda", world.local_rank)
-        train_run(
-            args, config, scale, method, train, device, resolve_precision(args.precision, device), world
-        )
+        with guarded_run(args, world) as unfinished:
+            dtype = resolve_precision(args.precision, device)
+            train_run(args, config, scale, method, train, device, dtype, world, unfinished)
     finally:
         shutdown(world)

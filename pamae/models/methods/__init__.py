@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from pamae.common.registry import lookup
 from pamae.models.methods.base import MethodKind, NoParams, PairBatch
 from pamae.models.methods.dense import Dense
 from pamae.models.methods.labeled import Labeled
@@ -30,9 +31,7 @@ __all__ = ["KINDS", "TERMS", "MethodConfig", "MethodKind", "PairBatch", "kind_of
 
 
 def kind_of(name: str) -> MethodKind:
-    if name not in KINDS:
-        raise KeyError(f"unknown method kind {name!r}; expected one of {', '.join(KINDS)}")
-    return KINDS[name]
+    return lookup(KINDS, name, "method kind")
 
 
 @dataclass(frozen=True)
