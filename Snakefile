@@ -29,6 +29,7 @@ include: "workflow/rules/train.smk"
 include: "workflow/rules/eval.smk"
 include: "workflow/rules/references.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/competence.smk"
 include: "workflow/rules/validation.smk"
 include: "workflow/rules/video.smk"
 include: "workflow/rules/diagnostics.smk"
@@ -46,6 +47,7 @@ rule all:
     input:
         rules.data.input,
         rules.report.output,
+        rules.competence_table.output,
         rules.figures.output,
         rules.validation_report.output,
         rules.videos.input,

@@ -266,3 +266,7 @@ report:
   references:
     expert: Scripted expert
     replay: Blind replay of a demo
+  # the competence ladder (reports/competence.csv): PAMAE(pi0) and pi0 also fine-tuned for these
+  # fractions of the scale's fine-tuning steps, from the same pretraining, on the first seed's
+  # trial states: does PAMAE's gain appear, and grow, as pi0 becomes competent?
+  competence_fractions: [0.25, 0.5]

@@ -59,6 +59,8 @@ STEP_READS: dict[str, tuple[str, ...]] = {
         *(f"methods.*.{key}" for key in ("backbone", "kind", "experts", "top_k", "param_ratio")),
     ),
     "figures": ("methods.*.kind",),
+    # the claimed gain it tests against is the paper's table's difference of these two labels
+    "competence_table": ("report.table1", "report.table2"),
     "validation_report": (),
     "video": (*_TRIAL, "videos.size", "videos.fps"),
     # the diagnostic studies (workflow/rules/diagnostics.smk): the same steps on other inputs

@@ -155,3 +155,26 @@ def pi05_config_text(wildcards):
     study = yaml.safe_load(_resolved)
     study["scales"][SCALE]["train"]["pretrain"]["steps"] = int(wildcards.steps)
     return yaml.safe_dump(study, sort_keys=False)
+
+
+# the competence ladder (competence.smk): its levels and the episode files at each
+LADDER_METHODS = ["pamae_pi0", "pi0"]  # the claim pamae.reporting.competence tests
+LADDER_SEED = config["seed"]
+FULL_STEPS = SCALE_CFG["train"]["finetune"]["steps"]
+LADDER_STEPS = sorted(
+    {max(1, round(f * FULL_STEPS)) for f in config["report"]["competence_fractions"]} - {FULL_STEPS}
+)
+LADDER_ROOT = f"{RESULTS}/competence/finetune_steps{{steps}}"
+
+
+def ladder_episodes(steps):
+    """The episode files of both methods at a level: the workflow's own at the full budget."""
+    root = RESULTS if steps == FULL_STEPS else LADDER_ROOT.format(steps=steps)
+    return expand(
+        f"{root}/methods/{{method}}/seed{LADDER_SEED}/eval/{{task}}.parquet", method=LADDER_METHODS, task=TASKS
+    )
+
+
+def ladder_levels(wildcards, input):
+    """--level STEPS FILES... for each level, lowest first."""
+    return " ".join(f"--level {steps} {' '.join(ladder_episodes(steps))}" for steps in [*LADDER_STEPS, FULL_STEPS])
