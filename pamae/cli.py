@@ -50,12 +50,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "one method's success per task with Wilson intervals",
     ),
     "figures": ("pamae.reporting.figures", "success, expert-usage and training-curve figures"),
-    "competence": ("pamae.reporting.competence", "PAMAE(pi0) - pi0 at several fine-tuning budgets"),
     "report": ("pamae.reporting.report", "tables, routing analysis and the comparison with the paper"),
     "validation-report": (
         "pamae.reporting.validation_report",
         "held-out validation L_fm per method and task",
     ),
+    "competence": ("pamae.reporting.competence", "PAMAE(pi0) - pi0 at several fine-tuning budgets"),
 }
 
 # errors a user can fix from the message alone: print it, no traceback
