@@ -33,8 +33,13 @@ REPORT_FILES = (
     "comparison.md",
     "params.csv",
     "data_summary.csv",
+    "competence.csv",
+    "competence_growth.csv",
 )
-FIGURES = ("tasks.png", "success.png", "expert_usage.png", "training_curves.png", "validation_curves.png")
+FIGURES = (
+    *("tasks.png", "success.png", "expert_usage.png", "training_curves.png", "validation_curves.png"),
+    "competence.png",
+)
 
 
 def override(workdir: Path, name: str, text: str) -> str:
@@ -145,6 +150,11 @@ def test_smoke_reports_have_the_papers_shape(smoke_run):
     }
     assert routing["PCP"].between(100 / 6, 100).all()
     assert (smoke_run / "results" / "smoke" / "methods" / "pamae_pi0" / "summary.csv").is_file()
+    # the ladder: a quarter, a half and all of the smoke scale's 20 fine-tuning steps
+    competence = pd.read_csv(reports / "competence.csv")
+    assert competence["level"].tolist() == [5, 10, 20]
+    assert competence[["pi0_success", "pamae_success"]].apply(lambda c: c.between(0, 100)).all().all()
+    assert pd.read_csv(reports / "competence_growth.csv")["lower"].tolist() == [5, 10]
 
 
 def test_smoke_run_leaves_the_published_reports_alone(smoke_run):
