@@ -54,6 +54,7 @@ SLOW_TESTS = frozenset(
         "test_eval.py::test_expert_policy_succeeds_through_the_eval_loop",
         "test_flow.py::test_learned_velocity_covers_both_modes",
         "test_full_finetune.py::test_dart_collection_records_its_noise",
+        "test_full_finetune.py::test_a_dart_demo_replays_from_its_executed_actions",
         "test_full_finetune.py::test_dart_episodes_are_seeded_and_leave_the_plain_trajectory",
         "test_full_finetune.py::test_every_method_kind_fine_tunes_its_backbone",
         "test_full_finetune.py::test_weight_average_is_deterministic_and_resumable",

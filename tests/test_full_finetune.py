@@ -141,3 +141,28 @@ def test_dart_collection_records_its_noise(tmp_path):
     assert read_store(tmp_path / "dart").info["expert"]["dart_noise"] == 0.02
     with pytest.raises(ValueError, match="--dart-noise"):
         collect(TASK, episodes=1, seed=0, out=tmp_path / "bad", show_progress=False, dart_noise=float("nan"))
+
+
+def test_a_dart_demo_replays_from_its_executed_actions(tmp_path):
+    """A DART store keeps what the env executed beside the expert's labels, and the replay
+    reference replays the executed actions: from the demo's own start state they retrace it."""
+    from pamae.data.store import EXECUTED_ACTION_KEY
+    from pamae.evaluation.references import demo_actions
+
+    collect(TASK, 1, 0, tmp_path / "dart", show_progress=False, randomization=0.1, dart_noise=0.1)
+    store = read_store(tmp_path / "dart")
+    labels = np.stack(store.frames["action"].to_numpy())
+    executed = np.stack(store.frames[EXECUTED_ACTION_KEY].to_numpy())
+    assert executed.shape == labels.shape and not np.array_equal(executed, labels)
+    np.testing.assert_array_equal(executed[:, 6], labels[:, 6])  # the gripper is never perturbed
+    _, replayed = demo_actions(tmp_path / "dart")
+    np.testing.assert_array_equal(replayed, executed)
+    env = make_env(TASK, **collection_env_kwargs(0.1), observations=False)
+    env.reset_episode(int(store.episodes["seed"].iloc[0]))
+    recorded = np.stack(store.frames["sim_state"].to_numpy())
+    for step, action in enumerate(replayed):
+        np.testing.assert_array_equal(env.sim.get_state().flatten(), recorded[step], err_msg=f"step {step}")
+        env.step(action)
+    env.close()
+    plain = collect(TASK, 1, 0, tmp_path / "plain", show_progress=False, randomization=0.1)
+    assert plain and EXECUTED_ACTION_KEY not in read_store(tmp_path / "plain").frames.columns

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from pamae.common.atomic import check_replaceable
 from pamae.common.heap import frozen_heap
 from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
-from pamae.data.store import is_store
+from pamae.data.store import EXECUTED_ACTION_KEY, is_store
 from pamae.data.store_write import write_store
 from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
@@ -84,6 +84,12 @@ def records_to_tables(records: list[EpisodeRecord], fps: int) -> tuple[pd.DataFr
                     "observation.eef_pos": list(np.asarray(rec.eef_pos, dtype=np.float32)),
                     "observation.gripper": np.asarray(rec.gripper, dtype=np.float32),
                     "expert_stage": np.asarray(rec.stages, dtype=np.int64),
+                    # DART: the perturbed actions the env executed, which a replay reproduces
+                    **(
+                        {EXECUTED_ACTION_KEY: list(np.asarray(rec.executed_actions, dtype=np.float32))}
+                        if rec.executed_actions
+                        else {}
+                    ),
                 }
             )
         )

@@ -62,7 +62,10 @@ IMAGE_KEYS = ("observation.images.agentview", "observation.images.wrist")
 IMAGE_NAMES = ["height", "width", "channel"]
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])  # HF datasets' Image()
 ACTION_LIMIT = 1.0 + 1e-6  # |a| bound of every stored action (OSC deltas and gripper are in [-1, 1])
-FINITE_KEYS = ("observation.state", "action", "observation.gripper")  # checked by read_store
+# DART stores only: the perturbed action the env executed (`action` is the expert's label)
+EXECUTED_ACTION_KEY = "action.executed"
+ACTION_KEYS = ("action", EXECUTED_ACTION_KEY)  # bounded by ACTION_LIMIT
+FINITE_KEYS = ("observation.state", *ACTION_KEYS, "observation.gripper")  # checked by read_store
 IMAGE_STATS_SAMPLES = 100  # frames decoded for the image statistics
 CAMERA_OF_KEY = {
     "observation.images.agentview": "agentview",
@@ -193,7 +196,7 @@ def check_frame_values(table: pa.Table, path: Path) -> None:
             continue
         values, rows = _flat_values(table.column(key))
         bad = ~np.isfinite(values)
-        if key == "action":
+        if key in ACTION_KEYS:
             bad |= np.abs(values) > ACTION_LIMIT
         if not bad.any():
             continue

@@ -4,11 +4,12 @@ Two references, neither a method and neither trained; they say what "competent" 
 
     expert   the scripted expert that collected the demos (pamae.tasks.rollout.run_expert_episode),
              in closed loop on the true simulator state: the ceiling of a policy that imitates it
-    replay   blind, open-loop replay of one training demo's recorded actions from the trial's
-             start state: what a policy gets that reproduces the demonstrated motion without
-             looking. The demo is the first episode of the task's fine-tuning store (training
-             never holds it out: validation holds out the last episodes of a store). After its
-             last action the arm holds still with the last gripper command until the time limit
+    replay   blind, open-loop replay of one training demo's executed actions (a DART store's
+             perturbed ones, not its expert labels) from the trial's start state: what a policy
+             gets that reproduces the demonstrated motion without looking. The demo is the first
+             episode of the task's fine-tuning store (training never holds it out: validation
+             holds out the last episodes of a store). After its last action the arm holds still
+             with the last gripper command until the time limit
 
 Trial t of training seed s starts from env seed `eval_seed_start + s * trials + t`, in an env
 built by pamae.evaluation.eval's own builder at the scale's randomization, so every reference episode is
@@ -121,10 +122,15 @@ def expert_episode(env: PamaeTask, expert: ScriptedExpert, env_seed: int, max_st
 
 
 def demo_actions(store_dir: Path, episode: int | None = None) -> tuple[int, np.ndarray]:
-    """(episode index, actions (T, action_dim)) of one demo of a store: `episode`, or its first."""
-    from pamae.data.store import read_store
+    """(episode index, actions (T, action_dim)) of one demo of a store: `episode`, or its first.
 
-    store = read_store(store_dir, columns=["episode_index", "frame_index", "action"])
+    The actions the env executed: a DART store's `action` column holds the expert's labels, which
+    replayed would not retrace the demo, so its `action.executed` column is replayed instead."""
+    from pamae.data.store import EXECUTED_ACTION_KEY, read_info, read_store
+
+    executed = EXECUTED_ACTION_KEY in read_info(Path(store_dir)).get("features", {})
+    key = EXECUTED_ACTION_KEY if executed else "action"
+    store = read_store(store_dir, columns=["episode_index", "frame_index", key])
     episodes = store.episodes["episode_index"].to_list()
     if not episodes:
         raise ValueError(f"demo store {store_dir} has no episodes")
@@ -132,7 +138,7 @@ def demo_actions(store_dir: Path, episode: int | None = None) -> tuple[int, np.n
     if chosen not in episodes:
         raise ValueError(f"demo store {store_dir} has no episode {chosen}; it has {len(episodes)}")
     frames = store.frames[store.frames["episode_index"] == chosen].sort_values("frame_index")
-    return int(chosen), np.stack(frames["action"].to_numpy()).astype(np.float64)
+    return int(chosen), np.stack(frames[key].to_numpy()).astype(np.float64)
 
 
 def reference_episodes(

@@ -27,6 +27,8 @@ class EpisodeRecord:
     sim_states: list[np.ndarray] = field(default_factory=list)
     robot_states: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
+    # DART only: what the env executed (the expert's action plus the noise); empty otherwise
+    executed_actions: list[np.ndarray] = field(default_factory=list)
     eef_pos: list[np.ndarray] = field(default_factory=list)
     gripper: list[float] = field(default_factory=list)
     stages: list[int] = field(default_factory=list)
@@ -80,8 +82,9 @@ def run_expert_episode(
 
     `action_noise` > 0 collects as DART does (Laskey et al. 2017): the env executes the expert's
     action plus N(0, action_noise^2) on the arm dims, while the frame records the expert's own
-    action for the state it is in, so the demos show how the expert corrects drift. The noise
-    comes from a generator seeded by the episode seed; with 0 nothing is drawn."""
+    action for the state it is in, so the demos show how the expert corrects drift, and
+    `executed_actions` what the env did, so the episode can be replayed. The noise comes from a
+    generator seeded by the episode seed; with 0 nothing is drawn."""
     rng = np.random.default_rng((int(seed), DART_STREAM)) if action_noise > 0 else None
     env.reset_episode(seed)
     expert.reset()
@@ -104,6 +107,7 @@ def run_expert_episode(
         record.actions.append(action)
         if rng is not None:
             action = dart_perturbation(action, rng.normal(0.0, action_noise, size=6))
+            record.executed_actions.append(action)
         _, _, _, info = env.step(action.astype(np.float64))
         if on_step is not None:
             on_step(info)
