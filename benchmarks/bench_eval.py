@@ -22,8 +22,10 @@ second of before; policy overhead under 30%. The breakdown says where the job's 
 Rendering: `--rounds` times, taking turns, the "now" job and the same job with robosuite's
 renderer (env 0 owns robosuite's offscreen context, the others borrow it, one `sim.render`
 per camera: evaluation's rendering before the shared `CameraRenderer`); the last lines give
-each round's rendering seconds both ways, their ratio and the policy overhead of each "now"
-job (the episode tables must be the same: the images are).
+each round's rendering seconds both ways, their ratio, the envs' building seconds (where
+robosuite's context is built; the shared renderer builds its own at its first render, once per
+process) and the policy overhead of both jobs over that round's zero-action run (the episode
+tables must be the same: the images are).
 """
 
 from __future__ import annotations
@@ -188,15 +190,19 @@ def main() -> None:
     same, lines = True, []
     for index in range(args.rounds):
         with robosuite_rendering():
-            _, old, old_parts = job(policy, args, batch=args.batch or args.trials)
-        if index:  # round 0 reuses the "now" job above
+            old_s, old, old_parts = job(policy, args, batch=args.batch or args.trials)
+        if index:  # round 0 reuses the "now" job and the zero-action run above
             now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
+            zero_s = zero_action_seconds(policy, args, now["steps"].tolist())
         same = same and old.equals(now)
         overhead = 100 * ((now_s - parts["env building"]) / zero_s - 1)
+        old_overhead = 100 * ((old_s - old_parts["env building"]) / zero_s - 1)
         ratio = old_parts["rendering"] / max(parts["rendering"], 1e-9)
         lines.append(
             f"round {index}: rendering robosuite {old_parts['rendering']:.3f} s, shared renderer "
-            f"{parts['rendering']:.3f} s ({ratio:.2f}x); now: policy overhead {overhead:.0f}%"
+            f"{parts['rendering']:.3f} s ({ratio:.2f}x); env building {old_parts['env building']:.1f} s, "
+            f"{parts['env building']:.1f} s; policy overhead robosuite {old_overhead:.0f}%, "
+            f"now {overhead:.0f}%"
         )
     print(f"rendering, {args.rounds} round(s) taking turns; same episode table: {same}")
     print("\n".join(lines))

@@ -47,12 +47,7 @@ def main() -> None:
     demo_gripper = frames["observation.gripper"].to_numpy()
     randomization = store.info["env_args"]["env_kwargs"].get("randomization", 1.0)
     policy = load_policy(args.policy)
-    env = make_env(
-        args.task,
-        has_offscreen_renderer=policy.needs_images,
-        camera_size=policy.image_size,
-        randomization=randomization,
-    )
+    env = make_env(args.task, camera_size=policy.image_size, randomization=randomization)
     log = run_episode(env, policy, int(episode["seed"]), args.execute, args.max_steps or env.horizon)
     env.close()
     print(

@@ -197,15 +197,16 @@ def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_
     parts = dict(re.findall(r"(env building|rendering|policy inference|env steps) (\d+\.\d) s", lines[4]))
     assert parts.keys() == {"env building", "rendering", "policy inference", "env steps"}
     assert lines[5] == "rendering, 1 round(s) taking turns; same episode table: True"
-    old, new, ratio = map(
+    old, new, ratio, old_building, new_building = map(
         float,
         match(
             rf"round 0: rendering robosuite {NUMBER} s, shared renderer {NUMBER} s \({NUMBER}x\); "
-            r"now: policy overhead -?\d+%",
+            rf"env building {NUMBER} s, {NUMBER} s; policy overhead robosuite -?\d+%, now -?\d+%",
             lines[6],
         ),
     )
     assert old > 0 and new > 0 and ratio == pytest.approx(old / new, rel=0.05)
+    assert old_building > 0 and new_building > 0
 
 
 def test_bench_render_times_every_way_and_finds_them_bitwise_but_side_by_side(tmp_path):

@@ -14,7 +14,14 @@ from _policy_data import tiny_checkpoints
 import pamae.evaluation.eval
 from pamae.common.config import DEFAULT_CONFIG
 from pamae.common.controls import NOISE_STREAM
-from pamae.evaluation.engine import PolicyError, chunk_rows, evaluate, run_episode
+from pamae.evaluation.engine import (
+    PolicyError,
+    chunk_rows,
+    evaluate,
+    make_eval_envs,
+    run_episode,
+    run_episodes,
+)
 from pamae.evaluation.eval import add_arguments, run
 from pamae.models.model_config import STATE_DIM
 from pamae.models.policy import load_policy
@@ -428,20 +435,46 @@ def test_a_failing_trial_does_not_stop_its_batch():
     assert episodes.set_index("env_seed").loc[[900, 902], "steps"].tolist() == [8, 8]
 
 
-def test_borrowed_renderer_draws_what_an_own_renderer_draws():
-    own = make_env(TASK, has_offscreen_renderer=True, camera_size=32, observations=False)
+class SeeingPolicy(StandIn):
+    """Random chunks; at each re-plan it checks that the images evaluation gave it are bitwise
+    robosuite's images of the state of the env that runs the trial (`env_of`, filled by the
+    engine's step hook)."""
+
+    needs_images = True
+    image_size = 32
+
+    def __init__(self):
+        self.env_of, self.checked = {}, 0
+
+    def new_episode(self, seed: int):
+        return seed, np.random.default_rng(seed)
+
+    def chunk(self, memory, obs, history):
+        seed, rng = memory
+        reference = self.env_of[seed].robosuite_camera_images()
+        np.testing.assert_array_equal(obs["agentview"], reference["agentview"])
+        np.testing.assert_array_equal(obs["wrist"], reference["robot0_eye_in_hand"])
+        self.checked += 1
+        return rng.uniform(-1.0, 1.0, (3, 7)).astype(np.float32), None
+
+
+def test_evaluation_sees_robosuites_images_at_any_batch_size():
+    """Evaluation draws through the shared renderer: in a batch, each trial's images are those of
+    its own env's state, bitwise robosuite's, and the trials do not depend on the batch."""
+    seeds = [910, 911, 912]
     owner = make_env(TASK, has_offscreen_renderer=True, camera_size=32, observations=False)
-    borrower = make_env(TASK, has_offscreen_renderer=False, camera_size=32, observations=False)
-    borrower.borrow_renderer(owner)
-    owner.reset_episode(1)  # another scene: only the borrower's model and data may be drawn
-    for env in (own, borrower):
-        env.reset_episode(7)
-        env.step(np.full(7, 0.5))
-    mine, borrowed = own.render_cameras(), borrower.render_cameras()
-    assert mine.keys() == borrowed.keys() == {"agentview", "robot0_eye_in_hand"}
-    for camera in mine:
-        np.testing.assert_array_equal(borrowed[camera], mine[camera])
-    with pytest.raises(ValueError, match="camera size must match"):
-        make_env(TASK, has_offscreen_renderer=False, camera_size=64).borrow_renderer(owner)
-    with pytest.raises(ValueError, match="no offscreen renderer to lend"):
-        own.borrow_renderer(borrower)
+    eef = {}
+    for batch in (1, 3):
+        policy = SeeingPolicy()
+        envs = make_eval_envs(TASK, batch, policy, FULL)
+        assert all(env.sim._render_context_offscreen is None for env in envs)  # no robosuite renderer
+        for env in envs:
+            env.borrow_renderer(owner)  # robosuite's reference images, for the check only
+
+        def seen(index, env, policy=policy):
+            policy.env_of[seeds[index]] = env
+
+        logs = run_episodes(envs, policy, seeds, 3, 9, on_step=seen)
+        assert policy.checked == 3 * 3 and [log.failure for log in logs] == [""] * 3
+        eef[batch] = np.stack([np.stack(log.eef_pos) for log in logs])
+    np.testing.assert_array_equal(eef[3], eef[1])

@@ -5,12 +5,25 @@ one render context for every env and episode; `robosuite_camera_images` is the p
 (one `sim.render` per camera through the env's own offscreen context), kept as the reference.
 """
 
+import gc
+import os
+import subprocess
+import sys
+
 import mujoco
 import numpy as np
 import pytest
 
 from pamae.tasks import TASK_IDS, make_env
-from pamae.tasks.camera_renderer import SceneBounds, SceneLayout, ViewVolume, scene_signature, skip_unseen
+from pamae.tasks.camera_renderer import (
+    SceneBounds,
+    SceneLayout,
+    ViewVolume,
+    render_assets,
+    same_render_assets,
+    scene_signature,
+    skip_unseen,
+)
 from pamae.tasks.rollout import restore_scene
 
 SIZE = 84  # the images the cpu scale trains on
@@ -25,20 +38,89 @@ def assert_same_images(env) -> None:
 
 
 @pytest.mark.parametrize("task", TASK_IDS)
-def test_images_are_bitwise_robosuites_on_every_task(task):
+def test_images_are_bitwise_robosuites_on_every_task_and_in_a_batch(task):
+    """Two envs in other episodes take turns, as a batch of lockstep trials in evaluation does:
+    each env's images are robosuite's of its own state, whatever the other drew before."""
     env = make_env(task, has_offscreen_renderer=True, camera_size=SIZE, observations=False)
+    other = make_env(task, camera_size=SIZE, observations=False)
+    other.borrow_renderer(env)  # robosuite's reference for `other`, without a second context
     rng = np.random.default_rng(0)
     renderer = env.camera_renderer()
     skipped = 0
-    for seed in (3,):
-        env.reset_episode(seed)
-        for _ in range(3):  # the arm, the gripper and what it pushes move between checks
-            assert_same_images(env)
+    env.reset_episode(3)
+    other.reset_episode(4)
+    for _ in range(3):  # the arm, the gripper and what it pushes move between checks
+        for each in (env, other):
+            assert_same_images(each)
             skipped += sum(renderer.skipped.values())
             for _ in range(4):
-                env.step(rng.uniform(-1, 1, 7))
+                each.step(rng.uniform(-1, 1, 7))
     assert skipped > 0  # the comparison covers skipped geoms, not only a full scene
     env.close()
+    other.close()
+
+
+def test_a_freed_robosuite_renderer_leaves_the_shared_renderers_images_alone():
+    """robosuite frees its render context in whatever GL context is current, and GL object
+    names are per context: freed while the shared renderer's context was current, it deleted
+    that context's framebuffer, meshes and textures (same names), and every image after was
+    garbage (the cause of the batch-dependent evaluation, docs/rendering.md). pamae.tasks.sim
+    makes robosuite free in its own context."""
+    task = "shelf_insert"
+    ours = make_env(task, camera_size=SIZE, observations=False)  # no robosuite renderer
+    ours.reset_episode(3)
+    before = ours.render_cameras()  # leaves the shared context current
+    doomed = make_env(task, has_offscreen_renderer=True, camera_size=SIZE, observations=False)
+    doomed.robosuite_camera_images()
+    ours.render_cameras()  # the shared context current again
+    doomed.close()  # robosuite's MjSim.free: the render context's __del__, then a collection
+    del doomed
+    gc.collect()
+    after = ours.render_cameras()
+    for camera in before:
+        np.testing.assert_array_equal(after[camera], before[camera], err_msg=camera)
+    ours.close()
+
+
+IMPORTED_MUJOCO_FIRST = """
+import mujoco  # binds mujoco.GLContext before pamae.tasks.sim sets MUJOCO_GL
+import numpy as np
+from pamae.tasks import make_env
+env = make_env("shelf_insert", has_offscreen_renderer=True, camera_size=32, observations=False)
+env.reset_episode(3)
+ours, theirs = env.render_cameras(), env.robosuite_camera_images()
+print(type(env.camera_renderer()._gl).__module__, all(np.array_equal(ours[k], theirs[k]) for k in ours))
+"""
+
+
+def test_the_shared_renderer_has_its_own_context_when_mujoco_was_imported_first():
+    """A process that imports mujoco before pamae (as this module does) without MUJOCO_GL in its
+    environment: the shared renderer still makes an EGL context of its own, and robosuite's
+    images, drawn in robosuite's context, stay what the shared renderer draws."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    result = subprocess.run(
+        [sys.executable, "-c", IMPORTED_MUJOCO_FIRST], env=env, capture_output=True, text=True, check=True
+    )
+    assert result.stdout.split() == ["mujoco.egl", "True"]
+
+
+def test_a_borrowed_renderer_draws_what_an_own_renderer_draws():
+    own = make_env("shelf_insert", has_offscreen_renderer=True, camera_size=32, observations=False)
+    owner = make_env("shelf_insert", has_offscreen_renderer=True, camera_size=32, observations=False)
+    borrower = make_env("shelf_insert", has_offscreen_renderer=False, camera_size=32, observations=False)
+    borrower.borrow_renderer(owner)
+    owner.reset_episode(1)  # another scene: only the borrower's model and data may be drawn
+    for env in (own, borrower):
+        env.reset_episode(7)
+        env.step(np.full(7, 0.5))
+    mine, borrowed = own.robosuite_camera_images(), borrower.robosuite_camera_images()
+    assert mine.keys() == borrowed.keys() == {"agentview", "robot0_eye_in_hand"}
+    for camera in mine:
+        np.testing.assert_array_equal(borrowed[camera], mine[camera])
+    with pytest.raises(ValueError, match="camera size must match"):
+        make_env("shelf_insert", has_offscreen_renderer=False, camera_size=64).borrow_renderer(owner)
+    with pytest.raises(ValueError, match="no offscreen renderer to lend"):
+        own.borrow_renderer(borrower)
 
 
 def test_one_context_serves_the_episodes_and_envs_of_a_task():
@@ -93,6 +175,23 @@ def scene_of(shadow: str) -> tuple[mujoco.MjModel, mujoco.MjData, mujoco.MjvScen
     option = mujoco.MjvOption()
     mujoco.mjv_updateScene(model, data, option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
     return model, data, scene
+
+
+def test_a_moved_vertex_another_texel_or_quality_are_other_render_assets():
+    env = make_env("lid_open", camera_size=SIZE, observations=False)
+    model = env.sim.model._model
+    assets = render_assets(model)
+    assert same_render_assets(model, assets)
+    for array, index in ((model.mesh_vert, (0, 0)), (model.tex_data, (0,))):
+        kept = array[index]
+        array[index] = kept + 1
+        assert not same_render_assets(model, assets)
+        array[index] = kept
+    model.vis.quality.numslices += 1
+    assert not same_render_assets(model, assets)
+    model.vis.quality.numslices -= 1
+    assert same_render_assets(model, assets)
+    env.close()
 
 
 def test_view_volume_misses_only_spheres_wholly_outside():

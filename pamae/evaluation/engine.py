@@ -65,9 +65,7 @@ class EpisodeLog:
 def observe(env: PamaeTask, policy: ChunkPolicy) -> dict:
     obs = {"state": env.robot_state(), "instruction": env.instruction}
     if policy.needs_images:
-        # robosuite's renderer (env 0's context, borrowed by the others): the shared renderer of
-        # `render_cameras` gave batch-dependent tables in one test sequence, not yet understood
-        views = env.robosuite_camera_images()
+        views = env.render_cameras()
         obs["agentview"], obs["wrist"] = views["agentview"], views["robot0_eye_in_hand"]
     if policy.needs_env_state:
         obs["environment_state"] = env.environment_state()
@@ -281,22 +279,14 @@ def chunk_rows(log: EpisodeLog, keys: dict, thresholds: dict) -> list[dict]:
 
 def make_eval_envs(task_id: str, count: int, policy: ChunkPolicy, randomization: float) -> list[PamaeTask]:
     """`count` envs for lockstep trials, without robosuite observables (evaluation reads the
-    state it needs from the sim). For a policy that reads images the first env owns the one
-    offscreen renderer and the others borrow it (a render context costs ~1 s to build)."""
+    state it needs from the sim) and without robosuite's offscreen renderers: a policy's images
+    come from `render_cameras`, whose one shared renderer draws every env's cameras (building a
+    render context costs ~1 s on the software rasterizer)."""
     size = int(getattr(policy, "image_size", 84))
-    envs = []
-    for index in range(count):
-        env = make_env(
-            task_id,
-            has_offscreen_renderer=policy.needs_images and index == 0,
-            camera_size=size,
-            randomization=randomization,
-            observations=False,
-        )
-        if policy.needs_images and index > 0:
-            env.borrow_renderer(envs[0])
-        envs.append(env)
-    return envs
+    return [
+        make_env(task_id, camera_size=size, randomization=randomization, observations=False)
+        for _ in range(count)
+    ]
 
 
 def evaluate(

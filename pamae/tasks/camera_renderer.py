@@ -27,7 +27,7 @@ Images are upright RGB uint8 arrays, bitwise equal to robosuite's `sim.render` f
 from __future__ import annotations
 
 import gc
-import hashlib
+import os
 import weakref
 
 import mujoco
@@ -44,25 +44,43 @@ _GEOM, _SITE = int(mujoco.mjtObj.mjOBJ_GEOM), int(mujoco.mjtObj.mjOBJ_SITE)
 _MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 
 
-def render_assets_key(model: mujoco.MjModel) -> str:
-    """A digest of what `mjr_makeContext` uploads from a model (meshes, textures, materials,
-    height fields, skins, planes, render quality): two models with one key share a context."""
-    digest = hashlib.sha256()
-    arrays = [
-        model.mesh_vert, model.mesh_normal, model.mesh_texcoord, model.mesh_face,
-        model.mesh_vertadr, model.mesh_vertnum, model.mesh_faceadr, model.mesh_facenum,
-        model.tex_data, model.tex_width, model.tex_height, model.tex_type, model.tex_nchannel,
-        model.mat_rgba, model.mat_texid, model.mat_texrepeat, model.mat_texuniform,
-        model.hfield_data, model.hfield_size, model.skin_vert, model.skin_face,
-        model.geom_type, model.geom_size, model.geom_dataid, model.geom_matid,
-    ]  # fmt: skip
-    for array in arrays:
-        digest.update(str(array.shape).encode())
-        digest.update(np.ascontiguousarray(array).tobytes())
+# what `mjr_makeContext` uploads from a model: meshes, textures, materials, height fields, skins, planes
+RENDER_ASSET_FIELDS = (
+    "mesh_vert", "mesh_normal", "mesh_texcoord", "mesh_face",
+    "mesh_vertadr", "mesh_vertnum", "mesh_faceadr", "mesh_facenum",
+    "tex_data", "tex_width", "tex_height", "tex_type", "tex_nchannel",
+    "mat_rgba", "mat_texid", "mat_texrepeat", "mat_texuniform",
+    "hfield_data", "hfield_size", "skin_vert", "skin_face",
+    "geom_type", "geom_size", "geom_dataid", "geom_matid",
+)  # fmt: skip
+
+
+def render_settings(model: mujoco.MjModel) -> tuple:
     quality = model.vis.quality
     settings = (quality.shadowsize, quality.offsamples, quality.numslices, quality.numstacks)
-    digest.update(str((*settings, quality.numquads, model.nflex, model.nskin)).encode())
-    return digest.hexdigest()
+    return (*settings, quality.numquads, model.nflex, model.nskin)
+
+
+def render_assets(model: mujoco.MjModel) -> tuple:
+    """A copy of what `mjr_makeContext` uploads from a model, with its render quality: two models
+    with the same assets (`same_render_assets`) share a render context.
+
+    Compared array by array rather than by a digest: every env of a batch compiles its own
+    model, and hashing a task's 15 MB of meshes and textures took 0.10-0.17 s per model on the
+    loaded 2-core machine, comparing them 0.02-0.035 s (docs/rendering.md).
+    """
+    return (render_settings(model), *(np.array(getattr(model, name)) for name in RENDER_ASSET_FIELDS))
+
+
+def same_render_assets(model: mujoco.MjModel, assets: tuple) -> bool:
+    """Whether `model` uploads what `assets` (`render_assets` of a model) holds."""
+    if render_settings(model) != assets[0]:
+        return False
+    for name, array in zip(RENDER_ASSET_FIELDS, assets[1:], strict=True):
+        mine = getattr(model, name)
+        if mine.shape != array.shape or mine.dtype != array.dtype or not np.array_equal(mine, array):
+            return False
+    return True
 
 
 def bounding_radii(kinds: np.ndarray, sizes: np.ndarray, mesh_radius: np.ndarray | None = None) -> np.ndarray:
@@ -186,6 +204,24 @@ def skip_unseen(scene: mujoco.MjvScene, data: mujoco.MjData, volume: ViewVolume,
     return len(skip)
 
 
+def gl_context(width: int, height: int) -> mujoco.GLContext:
+    """An offscreen GL context of the backend that `MUJOCO_GL` names now (pamae.tasks.sim sets it).
+
+    Why not `mujoco.GLContext`: mujoco binds that class when it is first imported, so a process
+    that imported mujoco before pamae (a test module, a script) got GLFW, which without a display
+    makes no context: the renderer then drew in whatever context was current (robosuite's) and
+    spoiled its images.
+    """
+    backend = os.environ.get("MUJOCO_GL", "")
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        GLContext = mujoco.GLContext  # noqa: N806 - mujoco's own choice (GLFW, CGL)
+    return GLContext(width, height)
+
+
 class CameraRenderer:
     """Draws a fixed list of cameras of any model with the same render assets (module doc).
 
@@ -197,7 +233,7 @@ class CameraRenderer:
         self.views = [(str(name), int(height), int(width)) for name, height, width in views]
         self.width = max(width for _, _, width in self.views)
         self.height = max(height for _, height, _ in self.views)
-        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl = gl_context(self.width, self.height)
         self._gl.make_current()
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = geomgroup
@@ -207,21 +243,25 @@ class CameraRenderer:
         self._context: mujoco.MjrContext | None = None
         self._scene: mujoco.MjvScene | None = None
         self._bounds: SceneBounds | None = None
-        self._assets = ""
-        self._keys: dict[int, tuple[weakref.ref, str]] = {}  # id(model) -> (model, assets key)
+        self._assets: tuple | None = None  # `render_assets` of the model the context was built from
+        self._served: dict[int, weakref.ref] = {}  # id(model) -> model, for models with those assets
         self._layouts: dict[tuple[int, str], tuple[weakref.ref, SceneLayout]] = {}
         self.contexts_built = 0
         self.skipped: dict[str, int] = {}  # per camera: geoms drawn as nothing in the last render
         self.cull = True  # False: draw every geom (benchmarks measure what skipping saves)
 
-    def _assets_key(self, model: mujoco.MjModel) -> str:
-        known = self._keys.get(id(model))
-        if known is not None and known[0]() is model:
-            return known[1]
-        key = render_assets_key(model)
-        self._keys = {k: v for k, v in self._keys.items() if v[0]() is not None}
-        self._keys[id(model)] = (weakref.ref(model), key)
-        return key
+    def _serves(self, model: mujoco.MjModel) -> bool:
+        """Whether the current render context holds `model`'s render assets (compared once per model)."""
+        if self._context is None:
+            return False
+        known = self._served.get(id(model))
+        if known is not None and known() is model:
+            return True
+        if not same_render_assets(model, self._assets):
+            return False
+        self._served = {k: v for k, v in self._served.items() if v() is not None}
+        self._served[id(model)] = weakref.ref(model)
+        return True
 
     def _layout(self, model: mujoco.MjModel, camera: str) -> SceneLayout:
         """The scene's layout for this model and camera, re-read when its signature changes."""
@@ -234,11 +274,11 @@ class CameraRenderer:
         return self._layouts[key][1]
 
     def _prepare(self, model: mujoco.MjModel) -> None:
-        key = self._assets_key(model)
-        if key == self._assets and self._context is not None:
+        if self._serves(model):
             return
         if self._context is not None:
             self._context.free()
+            self._context = None
         offwidth, offheight = model.vis.global_.offwidth, model.vis.global_.offheight
         model.vis.global_.offwidth = max(offwidth, self.width)  # the buffer holds the largest view
         model.vis.global_.offheight = max(offheight, self.height)
@@ -250,7 +290,8 @@ class CameraRenderer:
         self._scene = mujoco.MjvScene(model, maxgeom=10000)  # robosuite's size
         self._bounds = SceneBounds(model)
         self._layouts = {}
-        self._assets = key
+        self._assets = render_assets(model)
+        self._served = {id(model): weakref.ref(model)}
         self.contexts_built += 1
 
     def render(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:

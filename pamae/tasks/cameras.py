@@ -1,6 +1,7 @@
 """A task's camera images: both cameras drawn by the process's shared `CameraRenderer`, or, as
 the reference, the way robosuite draws them (one `sim.render` per camera), optionally through
-another env's offscreen context (`borrow_renderer`, for lockstep evaluation).
+another env's offscreen context (`borrow_renderer`: how lockstep evaluation rendered before the
+shared renderer, kept as the reference that tests and benchmarks/bench_eval.py compare with).
 
 `TaskCameras` is a mixin of `pamae.tasks.base.PamaeTask`.
 """
@@ -67,10 +68,10 @@ class TaskCameras:
         """Render this env's cameras with `owner`'s offscreen context instead of one of its own.
 
         Why: building a MuJoCo render context takes about a second on a software rasterizer
-        (it uploads every mesh and texture), and lockstep evaluation runs one env per trial.
-        What a context holds is the same for every env of a task: an episode only moves
+        (it uploads every mesh and texture), and a batch of lockstep trials has one env per
+        trial. What a context holds is the same for every env of a task: an episode only moves
         fixtures (`body_pos`, `body_quat`), which the scene reads from this env's model and
-        data at each render. Images are bitwise those of an own context (tests/test_eval.py).
+        data at each render. Images are bitwise those of an own context (tests/test_render_path.py).
         """
         if type(owner) is not type(self) or owner.camera_views() != self.camera_views():
             raise ValueError(

@@ -4,7 +4,8 @@ robosuite reads its macros and builds its logger at import time, so the settings
 place before the first import: EGL rendering unless the user chose another backend, llvmpipe
 without rasterizer threads, images in OpenCV convention (upright), a 5 ms physics step, and
 none of the import-time advice about private macro files or optional robot packages that we
-do not use.
+do not use. And one fix: a robosuite render context frees its GL objects in its own GL context
+(`_free_in_own_gl_context`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.St
     import robosuite  # noqa: E402
     import robosuite.macros as macros  # noqa: E402
     from robosuite.controllers import load_composite_controller_config  # noqa: E402
+    from robosuite.utils.binding_utils import MjRenderContext  # noqa: E402
 
 _logger = logging.getLogger("robosuite_logs")
 for _handler in _logger.handlers:
@@ -51,6 +53,30 @@ macros.IMAGE_CONVENTION = "opencv"
 # warnings (`pamae check-expert --task all`, README).
 SIMULATION_TIMESTEP = 0.005
 macros.SIMULATION_TIMESTEP = SIMULATION_TIMESTEP
+
+_robosuite_render_context_del = MjRenderContext.__del__
+
+
+def _free_in_own_gl_context(self: MjRenderContext) -> None:
+    """robosuite's `MjRenderContext.__del__`, with its own GL context made current first.
+
+    Why: robosuite frees its MuJoCo render context (`mjr_freeContext`: glDeleteTextures,
+    glDeleteLists, glDeleteFramebuffers, ... on the names it holds) in whatever GL context is
+    current. GL names are per context and every context numbers its objects from 1, so when
+    another context is current, e.g. the shared `CameraRenderer`'s, the objects of that other
+    context with the same names are deleted: its offscreen framebuffer, meshes and textures.
+    Its images are then garbage that depends on what was drawn before, which made evaluation
+    with the shared renderer batch-dependent whenever a collection freed an env with robosuite's
+    renderer (docs/rendering.md). Its own context current, the free deletes only its own objects.
+    """
+    gl_context = getattr(self, "gl_ctx", None)
+    if gl_context is not None:
+        with contextlib.suppress(Exception):  # a context that failed to build: robosuite's own path
+            gl_context.make_current()
+    _robosuite_render_context_del(self)
+
+
+MjRenderContext.__del__ = _free_in_own_gl_context
 
 __all__ = [
     "SIMULATION_TIMESTEP",
