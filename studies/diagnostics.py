@@ -31,6 +31,7 @@ import pandas as pd
 
 from pamae.models.checkpoint import load_checkpoint
 from pamae.reporting.claims import Comparison, Interaction, paired_comparison, paired_interaction
+from pamae.reporting.tables import load_tables
 
 # (better, worse): what each paired comparison asks
 PAIRS = (
@@ -48,8 +49,7 @@ INTERACTIONS = ((("pamae_pi0_privileged", "pi0_privileged"), ("pamae_pi0", "pi0"
 
 def success_table(results: Path) -> pd.DataFrame:
     files = sorted((results / "methods").glob("*/seed*/eval/*.parquet"))
-    tables = [pd.read_parquet(f) for f in files if not f.name.endswith(".routing.parquet")]
-    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+    return load_tables([f for f in files if not f.name.endswith(".routing.parquet")])
 
 
 def validation_rows(root: Path) -> pd.DataFrame:

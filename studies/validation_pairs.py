@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from pamae.common.table_digest import read_verified
 from pamae.reporting.metrics import stratified_bootstrap
 
 RESAMPLES = 4000
@@ -27,7 +28,7 @@ def run_rows(root: Path, all_seeds: bool = False) -> tuple[pd.DataFrame, dict[tu
     rows, frames = [], {}
     for run in sorted(root.glob("*/*/seed*/train" if all_seeds else "*/*/seed0/train")):
         protocol, method, seed = run.parts[-4], run.parts[-3], int(run.parts[-2].removeprefix("seed"))
-        table = pd.read_parquet(run / "validation_frames.parquet").assign(seed=seed)
+        table = read_verified(run / "validation_frames.parquet").to_pandas().assign(seed=seed)
         frames[(protocol, method)] = pd.concat([frames.get((protocol, method)), table], ignore_index=True)
         if seed != 0:
             continue

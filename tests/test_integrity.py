@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -17,6 +18,7 @@ import time
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -25,6 +27,7 @@ import torch
 from _policy_data import make_stores, run_train, tiny_config
 
 import pamae.evaluation.eval as eval_module
+import pamae.evaluation.references as references_module
 import pamae.models.policy as policy_module
 import pamae.training.loop as loop
 from pamae import cli
@@ -37,8 +40,13 @@ from pamae.common.atomic import (
     output_lock,
     parquet_step,
 )
+from pamae.common.config import REPO_ROOT
+from pamae.common.features import ENV_STATE_DIM
+from pamae.common.table_digest import CONTENT_KEY, TableError, table_digest, write_table
 from pamae.data.dataset import DemoData, source_fingerprint
-from pamae.data.labels import demos_fingerprint, is_label_file, write_labels
+from pamae.data.demo_summary import summarize_task
+from pamae.data.env_state import ENV_STATE_KEY, read_env_state, write_env_state
+from pamae.data.labels import demos_fingerprint, is_label_file, read_label_table, write_labels
 from pamae.data.render import render_store
 from pamae.data.store import (
     DATA_FILE,
@@ -50,8 +58,11 @@ from pamae.data.store import (
     file_record,
     read_store,
 )
+from pamae.evaluation.video import read_tables, routing_beside
 from pamae.models.checkpoint import CheckpointError, load_checkpoint
 from pamae.models.policy import load_policy
+from pamae.reporting.tables import load_tables
+from pamae.reporting.validation_report import run_tables
 from pamae.training.context import ContextCache, load_cache, save_cache
 
 torch.set_num_threads(1)
@@ -298,6 +309,274 @@ def test_a_damaged_label_file_is_refused(tiny, tmp_path):
     pq.write_table(table, labels)
     with pytest.raises(StoreError, match=rf"{labels} is damaged: the sha256 of its values"):
         DemoData(tiny["demos"], [labels])
+
+
+def eval_episodes(method: str = "pamae_pi0") -> pd.DataFrame:
+    """Episode rows in `pamae eval`'s columns (strings, booleans, integers, floats)."""
+    return pd.DataFrame(
+        {
+            "method": method,
+            "task": "shelf_insert",
+            "seed": 0,
+            "trial": [0, 1, 2],
+            "env_seed": [4000, 4001, 4002],
+            "success": [True, False, False],
+            "steps": [40, 60, 60],
+            "failure": ["", "", "MuJoCo warning: 1 x bad qacc"],
+            "progress": [1.0, 0.25, 0.5],
+            "action_noise": 0.0,
+            "forced_experts": "",
+        }
+    )
+
+
+def eval_chunks(weights: bool = True) -> pd.DataFrame:
+    """Routing rows in `pamae eval`'s columns: lists of floats, null weights for a policy
+    without a router."""
+    return pd.DataFrame(
+        {
+            "method": "pamae_pi0" if weights else "pi0",
+            "task": "shelf_insert",
+            "seed": 0,
+            "trial": [0, 0, 1],
+            "env_seed": [4000, 4000, 4001],
+            "chunk": [0, 1, 0],
+            "start": [0, 5, 0],
+            "weights": [[0.7, 0.3], [0.1, 0.9], [0.5, 0.5]] if weights else [None, None, None],
+            "dominant_expert": [0, 1, 0] if weights else [-1, -1, -1],
+            "gripper": [1.0, 0.4, 1.0],
+            "eef_pos": [[0.1, 0.2, 0.3], [0.1, 0.2, 0.25], [0.0, 0.2, 0.3]],
+            "phase": [0, 1, 0],
+        }
+    )
+
+
+@pytest.fixture
+def eval_files(tmp_path):
+    """Evaluation tables as `pamae eval` and `pamae reference` write them: {kind: path}."""
+    episodes = tmp_path / "eval" / "shelf_insert.parquet"
+    routing = episodes.with_suffix(".routing.parquet")
+    eval_module.write_tables({routing: eval_chunks(), episodes: eval_episodes()}, overwrite=False)
+    pi0 = tmp_path / "pi0" / "shelf_insert.parquet"
+    pi0_routing = pi0.with_suffix(".routing.parquet")
+    eval_module.write_tables({pi0_routing: eval_chunks(False), pi0: eval_episodes("pi0")}, overwrite=False)
+    reference = tmp_path / "references" / "shelf_insert.parquet"
+    references_module.write_reference_table(eval_episodes("expert"), reference, overwrite=False)
+    return {
+        "episodes": episodes,
+        "routing": routing,
+        "pi0": pi0,
+        "pi0_routing": pi0_routing,
+        "reference": reference,
+    }
+
+
+def edit_value(path: Path, column: str, row: int, value) -> None:
+    """Rewrite `path` with one value changed and its metadata (the recorded digest) kept:
+    damage that Parquet itself does not notice."""
+    table = pq.read_table(path)
+    index = table.schema.get_field_index(column)
+    values = table.column(column).to_pylist()
+    assert values[row] != value
+    values[row] = value
+    field = table.schema.field(index)
+    edited = table.set_column(index, field, pa.array(values, field.type))
+    pq.write_table(edited.replace_schema_metadata(table.schema.metadata), path)
+
+
+def test_evaluation_tables_record_the_digest_of_their_values_and_load_unchanged(eval_files, capsys):
+    for kind, path in eval_files.items():  # every file pamae wrote
+        table = pq.read_table(path)
+        assert table.schema.metadata[CONTENT_KEY].decode() == table_digest(table), kind
+    for kind, frame in (
+        ("episodes", eval_episodes()),
+        ("routing", eval_chunks()),
+        ("pi0_routing", eval_chunks(False)),
+        ("reference", eval_episodes("expert")),
+    ):
+        loaded = load_tables([eval_files[kind]])
+        assert loaded.drop(columns=["weights", "eef_pos"], errors="ignore").equals(
+            frame.drop(columns=["weights", "eef_pos"], errors="ignore")
+        ), kind
+        if "eef_pos" in frame:
+            assert [list(v) for v in loaded["eef_pos"]] == frame["eef_pos"].tolist()
+    assert read_tables([eval_files["episodes"]], "shelf_insert", "pamae_pi0")["trial"].tolist() == [0, 1, 2]
+    assert len(routing_beside(eval_files["episodes"])) == 3
+    assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("kind", "column", "value"),
+    [
+        ("episodes", "success", True),  # a failure read as a success
+        ("episodes", "failure", "ok"),
+        ("routing", "weights", [0.3, 0.7]),
+        ("routing", "dominant_expert", 3),
+        ("pi0_routing", "eef_pos", [0.1, 0.2]),  # a list one number shorter
+        ("reference", "progress", 0.75),
+    ],
+)
+def test_an_edited_evaluation_table_is_refused_by_every_reader(eval_files, kind, column, value):
+    path = eval_files[kind]
+    edit_value(path, column, 1, value)
+    damaged = rf"{path} is damaged: the sha256 of its values is \w+\.\.\., it recorded \w+\.\.\."
+    step = "reference" if kind == "reference" else "eval"
+    with pytest.raises(TableError, match=damaged + rf".*run `pamae {step}` again"):
+        load_tables([path])  # report, method-summary, competence, figures
+    if kind == "episodes":
+        with pytest.raises(TableError, match=damaged):
+            read_tables([path], "shelf_insert", "pamae_pi0")  # video
+    if kind == "routing":
+        with pytest.raises(TableError, match=damaged):
+            routing_beside(eval_files["episodes"])  # video's routing
+
+
+def test_the_report_commands_refuse_an_edited_table_naming_it(eval_files, tmp_path, capsys):
+    edit_value(eval_files["episodes"], "steps", 2, 59)
+    argv = ["method-summary", "--scale", "smoke", "--episodes", str(eval_files["episodes"])]
+    assert cli.main([*argv, "--out", str(tmp_path / "summary.csv")]) == 1
+    assert f"{eval_files['episodes']} is damaged" in capsys.readouterr().err
+    assert not (tmp_path / "summary.csv").exists()
+    edit_value(eval_files["reference"], "success", 0, False)
+    argv = [
+        "report",
+        "--scale",
+        "smoke",
+        "--episodes",
+        str(eval_files["pi0_routing"]).replace(".routing", ""),
+    ]
+    argv += ["--routing", str(eval_files["pi0_routing"]), "--references", str(eval_files["reference"])]
+    assert cli.main([*argv, "--paper", str(REPO_ROOT / "reports" / "paper"), "--out-dir", str(tmp_path)]) == 1
+    assert f"{eval_files['reference']} is damaged" in capsys.readouterr().err
+    assert not (tmp_path / "table1.csv").exists()
+
+
+def test_an_evaluation_table_without_a_digest_is_read_with_a_warning(tmp_path, capsys):
+    """A table of an older pamae (no digest) is read, unverified, with one warning that names
+    it and the step that adds the digest."""
+    old = tmp_path / "old.parquet"
+    table = pa.Table.from_pandas(eval_episodes(), preserve_index=False)
+    pq.write_table(atomic.with_step(table, "eval"), old)
+    assert load_tables([old]).equals(eval_episodes())
+    assert load_tables([old]).equals(eval_episodes())
+    err = capsys.readouterr().err
+    assert err.count("warning") == 1
+    assert f"{old} records no checksum of its values" in err and "rerun `pamae eval` to add one" in err
+
+
+def test_the_digest_covers_values_lengths_and_nulls():
+    def digest(**columns):
+        return table_digest(pa.table(columns))
+
+    assert digest(a=pa.array([[1.0, 2.0], [3.0]])) != digest(a=pa.array([[1.0], [2.0, 3.0]]))
+    assert digest(s=pa.array(["ab", "c"])) != digest(s=pa.array(["a", "bc"]))
+    assert digest(x=pa.array([1.0, None])) != digest(x=pa.array([1.0, 0.0]))
+    assert digest(x=pa.array([1.0, None])) != digest(x=pa.array([None, 1.0]))
+    assert digest(s=pa.array(["x", "y"])) == digest(s=pa.array(["x", "y"], pa.large_string()))
+    assert digest(a=pa.array([1, 2])) != digest(b=pa.array([1, 2]))
+
+
+def test_numbers_and_fixed_size_lists_hash_as_label_files_always_did():
+    """The digest of columns without nulls of numbers and fixed-size lists is the one that label
+    files (and store fingerprints) recorded before other column types had one."""
+    table = pa.table(
+        {
+            "episode_index": pa.array([0, 0, 1], pa.int64()),
+            "phase": pa.array([0, 1, 2], pa.int8()),
+            "eef_pos": pa.array([[0.1, 0.2, 0.3]] * 3, pa.list_(pa.float32(), 3)),
+        }
+    )
+    digest = hashlib.sha256()
+    for key in table.column_names:  # the label files' digest as it was written
+        column = table.column(key).combine_chunks()
+        if pa.types.is_fixed_size_list(column.type):
+            column = column.flatten()
+        values = np.ascontiguousarray(column.to_numpy(zero_copy_only=False))
+        digest.update(f"{key}:{values.dtype.str}:{len(values)};".encode())
+        digest.update(values.tobytes())
+    assert table_digest(table) == digest.hexdigest()
+
+
+@pytest.fixture
+def every_table(tiny, eval_files, tmp_path):
+    """A file of every table kind pamae writes with a digest, with the reader that pamae
+    uses for it: {kind: (path, read)}."""
+    labels = tmp_path / "labels.parquet"
+    shutil.copy(tiny["labels"][0], labels)
+    demos = tiny["demos"][0]
+    frames = read_store(demos, columns=["episode_index", "frame_index"]).frames
+    env_state = tmp_path / "env_state.parquet"
+    values = np.random.default_rng(0).normal(size=(len(frames), ENV_STATE_DIM)).astype(np.float32)
+    write_env_state(frames.assign(**{ENV_STATE_KEY: list(values)}), env_state, demos)
+    run = tmp_path / "methods" / "pi0" / "seed0" / "train"
+    run.mkdir(parents=True)
+    (run / "validation.csv").write_text("step,task,val_fm,frames\n6,all,0.5,4\n")
+    validation = pd.DataFrame(
+        {"task": "lid_open", "episode": [0, 0, 1, 1], "frame": [0, 1, 0, 1], "val_fm": [0.5, 0.4, 0.7, 0.6]}
+    )
+    with atomic_file(run / "validation_frames.parquet") as tmp:  # as the training loop writes it
+        write_table(validation, tmp, "train")
+    tables = {kind: (path, lambda path: load_tables([path])) for kind, path in eval_files.items()}
+    return {
+        **tables,
+        "labels": (labels, read_label_table),
+        "env_state": (env_state, lambda path: read_env_state(path, frames, demos)),
+        "validation_frames": (run / "validation_frames.parquet", lambda path: run_tables(path.parent)),
+    }
+
+
+def test_every_table_kind_records_the_digest_of_its_values(every_table):
+    for kind, (path, read) in every_table.items():
+        table = pq.read_table(path)
+        assert table.schema.metadata[CONTENT_KEY].decode() == table_digest(table), kind
+        read(path)  # intact: read without a complaint
+
+
+@pytest.mark.parametrize(
+    "kind", ["episodes", "routing", "pi0_routing", "reference", "labels", "env_state", "validation_frames"]
+)
+def test_a_flipped_byte_in_a_table_is_refused_naming_it_or_changes_nothing(every_table, kind, capsys):
+    """Bytes flipped, one at a time, across the column data of the file: every reader refuses
+    the file, naming it, or the values read are the ones written (the byte was a statistic or
+    padding), never other values. Some flips change values that Parquet reads without an error:
+    only the digest refuses those."""
+    path, read = every_table[kind]
+    intact = path.read_bytes()
+    written = pq.read_table(path)
+    footer = len(intact) - 8 - int.from_bytes(intact[-8:-4], "little")  # column data ends there
+    refused = {"is damaged": 0, "is not a readable Parquet file": 0}
+    for offset in range(4, footer, max(1, footer // 80)):
+        flipped = bytearray(intact)
+        flipped[offset] ^= 0xFF
+        path.write_bytes(flipped)
+        try:
+            read(path)
+        except ValueError as err:
+            assert str(path) in str(err), (offset, str(err))
+            reason = next((r for r in refused if r in str(err)), None)
+            assert reason is not None, (offset, str(err))
+            refused[reason] += 1
+        else:
+            assert pq.read_table(path).equals(written), f"byte {offset}: other values read silently"
+    path.write_bytes(intact)
+    assert refused["is damaged"] > 0 and refused["is not a readable Parquet file"] > 0, refused
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_damaged_label_file_is_refused_by_the_data_summary(tiny, every_table):
+    path, _ = every_table["labels"]
+    edit_value(path, "phase", 3, 2 - pq.read_table(path).column("phase")[3].as_py())
+    with pytest.raises(StoreError, match=rf"{path} is damaged"):
+        summarize_task(tiny["demos"][0], path)
+
+
+def test_a_table_that_is_not_parquet_is_refused_naming_it(tmp_path):
+    path = tmp_path / "episodes.parquet"
+    path.write_bytes(b"PAR1 not a table")
+    with pytest.raises(TableError, match=rf"{path} is not a readable Parquet file"):
+        load_tables([path])
+    with pytest.raises(TableError, match=rf"{tmp_path} is a directory"):
+        load_tables([tmp_path])
 
 
 def test_a_damaged_context_cache_file_is_refused(tmp_path):

@@ -5,10 +5,13 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 import torch
 from _policy_data import make_stores, run_train, tiny_config
 
+from pamae.common.atomic import STEP_KEY
+from pamae.common.table_digest import CONTENT_KEY
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.normalize import Normalizer
@@ -83,6 +86,8 @@ def test_finetune_logs_validation_and_starts_where_pretraining_ended(stores, tmp
     start = ft[(ft["step"] == 0) & (ft["task"] == "all")]["val_fm"].item()
     assert start == pytest.approx(end, rel=1e-4)
     frames = pd.read_parquet(tmp_path / "ft" / "validation_frames.parquet")
+    metadata = pq.read_schema(tmp_path / "ft" / "validation_frames.parquet").metadata
+    assert metadata[CONTENT_KEY] and metadata[STEP_KEY] == b"train"  # verified by its readers
     assert list(frames.columns) == ["task", "episode", "frame", "val_fm"] and (frames["val_fm"] > 0).all()
     final = ft[(ft["step"] == 6) & (ft["task"] == "all")]["val_fm"].item()
     task_means = frames.groupby("task")["val_fm"].mean()

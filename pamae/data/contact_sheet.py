@@ -18,9 +18,9 @@ import numpy as np  # noqa: E402
 
 from pamae.common.atomic import atomic_file  # noqa: E402
 from pamae.common.settings import add_config_arguments, step_config  # noqa: E402
-from pamae.data.labels import check_labels  # noqa: E402
+from pamae.data.labels import check_labels, read_label_table  # noqa: E402
 from pamae.data.render import restore_episode  # noqa: E402
-from pamae.data.store import read_parquet, read_store  # noqa: E402
+from pamae.data.store import read_store  # noqa: E402
 from pamae.tasks.sim import robosuite  # noqa: E402
 
 
@@ -39,7 +39,7 @@ def task_row(demos: Path, labels_file: Path, size: int, episode_index: int = 0) 
 
     store = read_store(demos)
     check_labels(labels_file, demos)
-    labels = read_parquet(labels_file).to_pandas()
+    labels = read_label_table(labels_file)
     phases = labels[labels["episode_index"] == episode_index]["phase"].to_numpy()
     episode = store.episodes.iloc[episode_index]
     states = store.episode_frames(episode_index)["sim_state"].to_numpy()

@@ -9,8 +9,8 @@ import pandas as pd
 
 from pamae.common.atomic import atomic_file
 from pamae.common.settings import add_config_arguments, step_config
-from pamae.data.labels import PHASES, check_labels, expert_agreement
-from pamae.data.store import read_parquet, read_store
+from pamae.data.labels import PHASES, check_labels, expert_agreement, read_label_table
+from pamae.data.store import read_store
 
 
 def summarize_task(demos: Path, labels_file: Path) -> dict:
@@ -19,7 +19,7 @@ def summarize_task(demos: Path, labels_file: Path) -> dict:
 
     store = read_store(demos, columns=["episode_index", "frame_index"])
     check_labels(labels_file, demos)
-    labels = read_parquet(labels_file).to_pandas()
+    labels = read_label_table(labels_file)
     if len(labels) != len(store.frames):
         raise ValueError(f"{labels_file} has {len(labels)} rows but {demos} has {len(store.frames)} frames")
     task_id = store.info["task"]

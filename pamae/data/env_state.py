@@ -16,17 +16,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from pamae.common.atomic import atomic_file
 from pamae.common.features import ENV_STATE_DIM
 from pamae.common.settings import add_config_arguments, step_config
+from pamae.common.table_digest import read_verified, write_table
 from pamae.data.labels import DEMOS_KEY, FINGERPRINT_KEY, check_labels, demos_fingerprint
 from pamae.data.store import read_store
 from pamae.data.store_write import add_store_step_arguments
 
 ENV_STATE_KEY = "observation.environment_state"
+STEP = "env-state"
 
 
 def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
@@ -63,7 +64,8 @@ def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
 
 
 def write_env_state(table: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False) -> None:
-    """Atomically, with the store's demos fingerprint (checked by `read_env_state`)."""
+    """Atomically, with the store's demos fingerprint (checked by `read_env_state`) and the
+    digest of its values (pamae.common.table_digest)."""
     arrow = pa.Table.from_pandas(table, preserve_index=False)
     metadata = {
         **(arrow.schema.metadata or {}),
@@ -71,17 +73,17 @@ def write_env_state(table: pd.DataFrame, out: Path, demos: Path, overwrite: bool
         DEMOS_KEY: str(demos).encode(),
     }
     with atomic_file(Path(out), overwrite=overwrite) as tmp:
-        pq.write_table(arrow.replace_schema_metadata(metadata), tmp)
+        write_table(arrow.replace_schema_metadata(metadata), tmp, STEP)
 
 
 def read_env_state(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
     """(N, ENV_STATE_DIM) float32 aligned to `frames` of the store `demos` on (episode_index,
-    frame_index); a file made from another store is refused."""
+    frame_index); a file made from another store, or damaged, is refused."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"environment-state file {path} does not exist; run `pamae env-state`")
     check_labels(path, demos)  # the same provenance stamp as a label file
-    table = pd.read_parquet(path, columns=["episode_index", "frame_index", ENV_STATE_KEY])
+    table = read_verified(path, ["episode_index", "frame_index", ENV_STATE_KEY]).to_pandas()
     merged = frames[["episode_index", "frame_index"]].merge(
         table, on=["episode_index", "frame_index"], how="left"
     )

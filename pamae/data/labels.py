@@ -27,8 +27,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pamae.common.atomic import atomic_file, check_file_outputs, parquet_step, with_step
+from pamae.common.atomic import atomic_file, check_file_outputs, parquet_step
 from pamae.common.settings import Setting, add_config_arguments, step_config
+from pamae.common.table_digest import feed_columns, read_verified, write_table
 from pamae.data.store import DATA_FILE, StoreError, read_info, read_parquet, read_store, verify_part
 from pamae.data.store_write import add_store_step_arguments
 
@@ -43,7 +44,6 @@ THRESHOLDS = {
 LABELED_COLUMNS = ("episode_index", "frame_index", "observation.gripper", "observation.eef_pos")
 FINGERPRINT_KEY = b"pamae.demos_fingerprint"
 DEMOS_KEY = b"pamae.demos"
-CONTENT_KEY = b"pamae.content_sha256"  # sha256 of the label table's values (table_digest)
 STEP = "label"
 
 
@@ -120,24 +120,6 @@ def demos_fingerprint(root: Path) -> str:
     return digest.hexdigest()[:16]
 
 
-def feed_columns(digest, table: pa.Table, columns) -> None:
-    """Add the values of `columns` of `table` (flattened, with name, dtype and length) to a hash."""
-    for key in columns:
-        column = table.column(key).combine_chunks()
-        if pa.types.is_fixed_size_list(column.type) or pa.types.is_list(column.type):
-            column = column.flatten()
-        values = np.ascontiguousarray(column.to_numpy(zero_copy_only=False))
-        digest.update(f"{key}:{values.dtype.str}:{len(values)};".encode())
-        digest.update(values.tobytes())
-
-
-def table_digest(table: pa.Table) -> str:
-    """sha256 of every column's values of a label table (what CONTENT_KEY records)."""
-    digest = hashlib.sha256()
-    feed_columns(digest, table, table.column_names)
-    return digest.hexdigest()
-
-
 def is_label_file(path: Path) -> bool:
     """A file `pamae label` wrote (what --overwrite may replace): its step recorded, or, from
     an older pamae, a store fingerprint."""
@@ -157,16 +139,7 @@ def read_label_table(path: Path, columns: list[str] | None = None) -> pd.DataFra
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"phase label file {path} is a directory; give the labels parquet file")
-    table = read_parquet(path)
-    recorded = (table.schema.metadata or {}).get(CONTENT_KEY)
-    if recorded is not None:
-        found = table_digest(table)
-        if found != recorded.decode():
-            raise StoreError(
-                f"{path} is damaged: the sha256 of its values is {found[:16]}..., it recorded "
-                f"{recorded.decode()[:16]}... when it was written; run `pamae label` again"
-            )
-    return table.to_pandas()[columns] if columns is not None else table.to_pandas()
+    return read_verified(path, columns, error=StoreError).to_pandas()
 
 
 def write_labels(labels: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False) -> None:
@@ -177,11 +150,9 @@ def write_labels(labels: pd.DataFrame, out: Path, demos: Path, overwrite: bool =
         **(table.schema.metadata or {}),
         FINGERPRINT_KEY: demos_fingerprint(demos).encode(),
         DEMOS_KEY: str(demos).encode(),
-        CONTENT_KEY: table_digest(table).encode(),
     }
-    table = with_step(table.replace_schema_metadata(metadata), STEP)
     with atomic_file(out, overwrite=overwrite, looks_ours=is_label_file, what="a phase label file") as tmp:
-        pq.write_table(table, tmp)
+        write_table(table.replace_schema_metadata(metadata), tmp, STEP)
 
 
 def check_labels(path: Path, demos: Path) -> None:

@@ -41,8 +41,9 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from PIL import Image
+
+from pamae.common.table_digest import read_table
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # lerobot's template
@@ -286,11 +287,8 @@ def verify_part(root: Path, part: Path, info: dict | None = None) -> None:
 
 
 def read_parquet(path: Path, columns: list[str] | None = None) -> pa.Table:
-    """pq.read_table with the file named in the error (pyarrow's own says '<Buffer>')."""
-    try:
-        return pq.read_table(path, columns=columns)
-    except (pa.ArrowException, OSError) as err:
-        raise StoreError(f"{path} is not a readable Parquet file: {err}") from None
+    """A store part's table, errors naming the file (its digest is info.json's: verify_part)."""
+    return read_table(path, columns, error=StoreError)
 
 
 def read_store(root: Path, columns: list[str] | None = None) -> Store:

@@ -10,7 +10,7 @@ on the arm dims of every executed action, from a generator of its own seeded by 
 SIGMA defaults to the config's methods.<method>.action_noise (0 for a method that is no control).
 --force-experts pins a PAMAE policy's routing to the given experts (an ablation of the router).
 
-Outputs (Parquet, written atomically):
+Outputs (Parquet, written atomically, with the sha256 of their values in their metadata):
     --out          one row per episode: task, seed, trial, env_seed, success, steps, failure,
                    progress (the furthest point of the task's sub-goal chain reached, 1 at
                    success), action_noise (SIGMA), forced_experts ("2,3,0"; "" when routing is free)
@@ -27,11 +27,9 @@ import math
 from pathlib import Path
 
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from pamae.common import controls  # noqa: E402
-from pamae.common.atomic import atomic_files, check_file_outputs, with_step, written_by  # noqa: E402
+from pamae.common.atomic import atomic_files, check_file_outputs, written_by  # noqa: E402
 from pamae.common.device import add_device_arguments  # noqa: E402
 from pamae.common.settings import (  # noqa: E402
     RANDOMIZATION,
@@ -43,6 +41,7 @@ from pamae.common.settings import (  # noqa: E402
     output_file,
     step_config,
 )
+from pamae.common.table_digest import write_table  # noqa: E402
 from pamae.data.labels import THRESHOLDS  # noqa: E402
 from pamae.evaluation.engine import evaluate
 
@@ -58,10 +57,11 @@ def check_outputs(out: Path, routing_out: Path, overwrite: bool) -> None:
 
 
 def write_tables(tables: dict[Path, pd.DataFrame], overwrite: bool) -> None:
-    """Write the episodes and routing tables together: both are replaced, or neither."""
+    """Write the episodes and routing tables together: both are replaced, or neither. Each
+    records the step and the sha256 of its values (pamae.common.table_digest)."""
     with atomic_files(list(tables), overwrite, written_by(STEP), WHAT) as temporaries:
         for tmp, frame in zip(temporaries, tables.values(), strict=True):
-            pq.write_table(with_step(pa.Table.from_pandas(frame, preserve_index=False), STEP), tmp)
+            write_table(frame, tmp, STEP)
 
 
 def expert_ids(text: str) -> list[int]:

@@ -16,10 +16,11 @@ paired with the methods' episode of the same (task, seed, trial). Neither reads 
 rendering, one CPU thread. Settings come from the config's scale (`--config FILE --scale NAME`);
 each flag of SETTINGS overrides one.
 
-Output (Parquet, written atomically): one row per episode in `pamae eval`'s episode columns,
-`method` being the reference's name. A physics fault (a MuJoCo warning; pamae.tasks.physics) ends a
-replay as a failure, as in evaluation; an expert episode with a MuJoCo warning counts as a
-failure with the warning count in `failure`. An exception stops the job.
+Output (Parquet, written atomically, the sha256 of its values in its metadata): one row per
+episode in `pamae eval`'s episode columns, `method` being the reference's name. A physics
+fault (a MuJoCo warning; pamae.tasks.physics) ends a replay as a failure, as in evaluation; an
+expert episode with a MuJoCo warning counts as a failure with the warning count in `failure`.
+An exception stops the job.
 """
 
 from __future__ import annotations
@@ -31,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
-from pamae.common.atomic import atomic_files, check_file_outputs, with_step, written_by
+from pamae.common.atomic import atomic_files, check_file_outputs, written_by
 from pamae.common.settings import add_config_arguments, output_file, step_config
+from pamae.common.table_digest import write_table
 from pamae.evaluation.engine import make_eval_envs
 from pamae.evaluation.eval import SETTINGS as EVAL_SETTINGS
 from pamae.tasks import get_task
@@ -183,6 +183,13 @@ def reference_episodes(
     return pd.DataFrame(rows)
 
 
+def write_reference_table(episodes: pd.DataFrame, out: Path, overwrite: bool) -> None:
+    """Write a reference's episodes atomically, recording the step and the sha256 of the values
+    (pamae.common.table_digest), as `pamae eval` does its tables."""
+    with atomic_files([out], overwrite, written_by(STEP), WHAT) as (tmp,):
+        write_table(episodes, tmp, STEP)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser, SETTINGS)
     parser.add_argument("--reference", required=True, choices=REFERENCES, help="which reference runs")
@@ -217,7 +224,6 @@ def run(args: argparse.Namespace) -> None:
         max_steps=settings["max_steps"],
         replayed=replayed,
     )
-    with atomic_files([args.out], args.overwrite, written_by(STEP), WHAT) as (tmp,):
-        pq.write_table(with_step(pa.Table.from_pandas(episodes, preserve_index=False), STEP), tmp)
+    write_reference_table(episodes, args.out, args.overwrite)
     summary = {"reference": args.reference, "task": args.task, "seed": args.seed, **demo}
     print(json.dumps({**summary, "success_rate": float(episodes["success"].mean())}))

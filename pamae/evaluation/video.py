@@ -44,6 +44,7 @@ import pamae.evaluation.eval as ev
 from pamae.common.atomic import atomic_file
 from pamae.common.heap import frozen_heap
 from pamae.common.settings import Setting, add_config_arguments, step_config
+from pamae.common.table_digest import read_verified
 from pamae.data.labels import THRESHOLDS
 from pamae.evaluation.engine import ChunkPolicy, EpisodeLog
 from pamae.evaluation.overlay import Overlay, write_mp4
@@ -171,7 +172,7 @@ def read_tables(paths: list[Path], task_id: str, method: str) -> pd.DataFrame:
     for index, path in enumerate(paths):
         if not Path(path).is_file():
             raise FileNotFoundError(f"evaluation table {path} does not exist")
-        table = pd.read_parquet(path).assign(table=index)
+        table = read_verified(path).to_pandas().assign(table=index)
         for column, wanted in (("task", task_id), ("method", method)):
             found = sorted(set(table[column])) if column in table else []
             if found and found != [wanted]:
@@ -183,7 +184,7 @@ def read_tables(paths: list[Path], task_id: str, method: str) -> pd.DataFrame:
 def routing_beside(path: Path) -> pd.DataFrame | None:
     """The routing table `pamae eval` writes beside an episodes table (X.routing.parquet), if any."""
     routing = Path(path).with_suffix(".routing.parquet")
-    return pd.read_parquet(routing) if routing.is_file() else None
+    return read_verified(routing).to_pandas() if routing.is_file() else None
 
 
 def check_record(record: pd.Series, action_noise: float, force_experts: list[int] | None) -> None:

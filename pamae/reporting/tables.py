@@ -14,6 +14,7 @@ import pandas as pd
 
 from pamae.common.atomic import atomic_file
 from pamae.common.config import methods_of_kind
+from pamae.common.table_digest import read_verified
 from pamae.reporting.claims import BOOTSTRAP_SEED, EPISODE_KEYS
 from pamae.reporting.metrics import (
     constant_router_run_length,
@@ -177,7 +178,9 @@ def write_text(text: str, path: Path) -> None:
 
 
 def load_tables(files: list[Path]) -> pd.DataFrame:
-    frames = [pd.read_parquet(f) for f in files]
+    """The rows of the evaluation or reference tables `files`, each verified against the sha256
+    of its values that it recorded (a damaged one is refused, naming it)."""
+    frames = [read_verified(f).to_pandas() for f in files]
     frames = [f for f in frames if len(f)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 

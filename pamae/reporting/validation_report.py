@@ -28,6 +28,7 @@ import seaborn as sns  # noqa: E402
 
 from pamae.common.atomic import atomic_file  # noqa: E402
 from pamae.common.settings import add_config_arguments, step_config  # noqa: E402
+from pamae.common.table_digest import read_verified  # noqa: E402
 from pamae.reporting.metrics import BootstrapResult, stratified_bootstrap  # noqa: E402
 
 BOOTSTRAP_SEED = 0
@@ -46,7 +47,7 @@ def run_tables(run_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     curve = pd.read_csv(curve_file)
     method, seed = method_and_seed(run_dir)
     return (
-        pd.read_parquet(frames_file).assign(method=method, seed=seed),
+        read_verified(frames_file).to_pandas().assign(method=method, seed=seed),
         curve.assign(method=method, seed=seed),
     )
 

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from pamae.common.atomic import atomic_file, check_replaceable
 from pamae.common.device import autocast, describe, to_device
 from pamae.common.distributed import World
+from pamae.common.table_digest import write_table
 from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pamae.models.methods import MethodConfig
 from pamae.models.model_config import ACTION_DIM, ModelConfig
@@ -326,7 +327,7 @@ def train_run(
         if start == total:  # resumed a finished run: score the final model once more
             final_table = score()
         with atomic_file(work / "validation_frames.parquet", overwrite=True) as tmp:
-            final_table.to_parquet(tmp, index=False)
+            write_table(final_table, tmp, "train")
     if init is None:
         write_pretrain_cache(setup, work / "context_cache")
     write_checkpoint(work / "model.pt", final)
