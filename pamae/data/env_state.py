@@ -5,7 +5,8 @@ object poses beside the images, to measure how much of a scale's failure is perc
 state is re-read from each frame's stored sim state (as `pamae render` re-renders images), so
 collection and the reported methods are untouched. Output: one parquet per store with
 episode_index, frame_index and observation.environment_state (LeRobot's name for it), stamped
-with the store's demos fingerprint like a label file, so a rendered copy of the store reads it.
+with the store's demos fingerprint like a label file, so a rendered copy of the store reads it,
+and with the sha256 of its values (pamae.common.table_digest), checked on read.
 """
 
 from __future__ import annotations
