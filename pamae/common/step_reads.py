@@ -32,6 +32,8 @@ _TRIAL = (  # what a rollout reads (evaluation, and the videos that replay its t
 # rules' params are built from it (settings_for), so a changed setting reruns exactly the jobs
 # that read it. Where order matters (the report's tables; the methods' order, which is that of
 # the routing table's and params.csv's rows) a mapping is kept as ordered pairs.
+_FINETUNE = ("methods.{method}", *_TRAINING, "scale.train.finetune", "scale.train.validation_episodes")
+_EVALUATE = (*_TRIAL, "scale.eval.trials", "scale.eval.batch", "eval_seed_start")
 STEP_READS: dict[str, tuple[str, ...]] = {
     "collect": (
         "{split}.demos_per_task",
@@ -46,8 +48,8 @@ STEP_READS: dict[str, tuple[str, ...]] = {
     "contact_sheet": (),
     # validation_episodes only where pretraining reads the fine-tuning demos (settings_for)
     "pretrain": ("seed", *_TRAINING, "scale.train.pretrain", "scale.train.validation_episodes"),
-    "finetune": ("methods.{method}", *_TRAINING, "scale.train.finetune", "scale.train.validation_episodes"),
-    "evaluate": (*_TRIAL, "scale.eval.trials", "scale.eval.batch", "eval_seed_start"),
+    "finetune": _FINETUNE,
+    "evaluate": _EVALUATE,
     # Table I's reference rows: the methods' trial states, no policy
     "reference": ("scale.eval.trials", "scale.eval.max_steps", "eval_seed_start", "scale.data.randomization"),
     "method_summary": (),
@@ -59,7 +61,11 @@ STEP_READS: dict[str, tuple[str, ...]] = {
         *(f"methods.*.{key}" for key in ("backbone", "kind", "experts", "top_k", "param_ratio")),
     ),
     "figures": ("methods.*.kind",),
-    # the claimed gain it tests against is the paper's table's difference of these two labels
+    # the competence ladder: the same fine-tuning (its steps a wildcard of the output path) and
+    # evaluation at lower budgets; the claimed gain it tests against is the paper's table's
+    # difference of these two labels
+    "ladder_finetune": _FINETUNE,
+    "ladder_evaluate": _EVALUATE,
     "competence_table": ("report.table1", "report.table2"),
     "validation_report": (),
     "video": (*_TRIAL, "videos.size", "videos.fps"),

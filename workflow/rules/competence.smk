@@ -23,7 +23,7 @@ rule ladder_finetune:
         # the resolved config with the level's fine-tuning steps, written by the job itself
         config=lambda w: f"{PARTIAL}/competence/{w.steps}/{w.method}-seed{w.seed}.yaml",
         scale=SCALE,
-        settings=lambda w: reads("finetune", method=w.method),  # the steps are the wildcard's
+        settings=lambda w: reads("ladder_finetune", method=w.method),  # the steps are the wildcard's
         env_state="",
         command=TRAIN_COMMAND,
         device=DEVICE,
@@ -56,7 +56,7 @@ rule ladder_evaluate:
         config=RESOLVED_CONFIG,
         scale=SCALE,
         device=DEVICE,
-        settings=lambda w: reads("evaluate", method=w.method),
+        settings=lambda w: reads("ladder_evaluate", method=w.method),
     benchmark:
         f"{LADDER_ROOT}/benchmarks/eval/{{method}}/seed{{seed}}/{{task}}.tsv"
     log:
