@@ -261,28 +261,30 @@ def params_changed(dry_run_output: str) -> set[str]:
 
 
 AFTER_TRAINING = {"evaluate", "method_summary", "report", "figures", "video"}
+# the competence ladder (in `all`): pi0 and PAMAE(pi0) fine-tuned and evaluated at lower budgets
+LADDER = {"ladder_finetune", "ladder_evaluate", "competence_table"}
 # a change to one stage's settings -> the rules whose params change (those that read it) and
 # every rule that would rerun (those, and the ones after them); the ones before them never do
 STAGE_CHANGES = {
     "render": (
         "scales: {smoke: {data: {image_size: 48}}}",
         {"render"},
-        {"render", "pretrain", "finetune", "validation_report", *AFTER_TRAINING},
+        {"render", "pretrain", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
     ),
     "label": (
         "phase_labels: {delta_g: 0.03}",
         {"label"},
-        {"label", "data_summary", "contact_sheet", "finetune", "validation_report", *AFTER_TRAINING},
+        {"label", "data_summary", "contact_sheet", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
     ),
     "pretrain": (
         "scales: {smoke: {train: {pretrain: {lr: 2.0e-3}}}}",
         {"pretrain"},
-        {"pretrain", "finetune", "validation_report", *AFTER_TRAINING},
+        {"pretrain", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
     ),
     "finetune": (
         "scales: {smoke: {train: {finetune: {lr: 2.0e-3}}}}",
-        {"finetune"},
-        {"finetune", "validation_report", *AFTER_TRAINING},
+        {"finetune", "ladder_finetune"},
+        {"finetune", "validation_report", *AFTER_TRAINING, *LADDER},
     ),
     # an override puts its method first in `methods:` (Snakemake merges config.yaml into it),
     # and params.csv lists the methods in that order: params_table reruns, as it should
@@ -294,15 +296,19 @@ STAGE_CHANGES = {
     # Table I's reference rows run on the same trial states
     "evaluate": (
         "scales: {smoke: {eval: {trials: 2}}}",
-        {"evaluate", "reference"},
-        {*AFTER_TRAINING, "reference"},
+        {"evaluate", "reference", "ladder_evaluate"},
+        {*AFTER_TRAINING, "reference", "ladder_evaluate", "competence_table"},
     ),
     "control": (
         "methods: {pi0_noisy: {action_noise: 0.1}}",
         {"evaluate", "params_table"},
         {"evaluate", "method_summary", "report", "figures", "params_table"},
     ),
-    "report": ("report: {table1: {pi0: pi-zero}}", {"report"}, {"report", "figures"}),
+    "report": (
+        "report: {table1: {pi0: pi-zero}}",
+        {"report", "competence_table"},
+        {"report", "figures", "competence_table"},
+    ),
     "video": ("videos: {fps: 10}", {"video"}, {"video"}),
 }
 
