@@ -92,13 +92,14 @@ def test_every_job_declares_the_closure_of_the_module_its_command_runs(tmp_path)
         if command == "None":  # a target rule (all) that only names files
             aggregates.add(rule)
             continue
-        entry = re.match(r"pamae ([\w-]+)|python -m ([\w.]+)", command)
-        assert entry, f"{rule} runs neither `pamae <command>` nor `python -m <module>`: {command}"
-        module = COMMANDS[entry[1]][0] if entry[1] else entry[2]
-        task = re.search(r"--task (\w+)", command)
-        declared = set(code_inputs(module, *([f"pamae.tasks.{task[1]}"] if task else [])))
-        missing = declared - set(inputs.split(", "))
-        assert not missing, f"{rule} does not declare {sorted(missing)}"
+        for step in command.split(" && "):  # a chained command: every step's closure counts
+            entry = re.match(r"pamae ([\w-]+)|python -m ([\w.]+)", step)
+            assert entry, f"{rule} runs neither `pamae <command>` nor `python -m <module>`: {step}"
+            module = COMMANDS[entry[1]][0] if entry[1] else entry[2]
+            task = re.search(r"--task (\w+)", step)
+            declared = set(code_inputs(module, *([f"pamae.tasks.{task[1]}"] if task else [])))
+            missing = declared - set(inputs.split(", "))
+            assert not missing, f"{rule} does not declare {sorted(missing)} (from `{step[:60]}`)"
         checked.add(rule)
     assert checked | aggregates == set(planned_jobs(result.stdout))
     assert {"collect", "render", "label", "pretrain", "finetune", "evaluate", "params_table"} <= checked

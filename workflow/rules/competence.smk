@@ -13,7 +13,7 @@ rule ladder_finetune:
         pretrained=lambda w: f"{RESULTS}/pretrain/{backbone_of(w.method)}",
         demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
-        code=TRAIN_CODE,
+        code=code_inputs(COMMANDS["train"][0], "pamae.common.config_override"),
     output:
         directory(f"{LADDER_ROOT}/methods/{{method}}/seed{{seed}}/train"),
     wildcard_constraints:
