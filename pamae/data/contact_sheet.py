@@ -44,9 +44,8 @@ def task_row(demos: Path, labels_file: Path, size: int, episode_index: int = 0) 
     episode = store.episodes.iloc[episode_index]
     states = store.episode_frames(episode_index)["sim_state"].to_numpy()
     env_args = store.info["env_args"]
-    env = robosuite.make(
-        env_args["env_name"], **env_args["env_kwargs"], has_offscreen_renderer=True, camera_size=size
-    )
+    # drawn by the shared camera renderer: robosuite's own offscreen context would cost about a second
+    env = robosuite.make(env_args["env_name"], **env_args["env_kwargs"], camera_size=size)
     restore_episode(env, episode)
     cells = []
     for t, caption in key_frames(phases):
