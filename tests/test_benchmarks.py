@@ -306,3 +306,18 @@ def test_diagnostics_normalization_measures_the_half_range_in_stds(tmp_path):
     rows = {line.split()[0]: line.split() for line in lines[2:]}
     assert set(rows) == {"dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"}
     assert float(rows["dx"][-1]) == 4.0 and float(rows["gripper"][-1]) == 2.0 and float(rows["dx"][-2]) == 1.0
+
+
+def test_render_levers_changes_no_pixel_for_now_and_some_for_fewer_slices(tmp_path):
+    lines = run_script("render_levers.py", "--pairs", "1", cwd=tmp_path)
+    assert lines[0].startswith("shelf_insert, 84 px, CPU ms per pair")
+    rows = {}
+    for line in lines[1:]:
+        name, ms, ratio, agent, wrist, largest = match(
+            rf"(.+?)\s+{NUMBER} ms\s+{NUMBER}x\s+agentview (\d+), robot0_eye_in_hand (\d+)\s+max (\d+)", line
+        )
+        assert float(ms) > 0 and float(ratio) > 0
+        rows[name] = (int(agent) + int(wrist), int(largest))
+    assert len(rows) == 6
+    assert rows["now"] == (0, 0)  # a second context draws the same pixels
+    assert rows["slices 12, stacks 6"][0] > 0  # coarser primitives change the table legs' outlines
