@@ -18,6 +18,7 @@ from pamae.data.labels import phase_labels
 from pamae.evaluation.engine import ChunkPolicy, EpisodeLog, chunk_rows, make_eval_envs, run_episodes
 from pamae.tasks import get_task, make_env
 from pamae.tasks.base import PamaeTask
+from pamae.tasks.model_xml import portable_model_xml
 from pamae.tasks.rollout import restore_scene
 
 INDEX_COLUMNS = [
@@ -44,7 +45,7 @@ class Recording:
 
     def __call__(self, index: int, env: PamaeTask) -> None:
         if self.ep_meta is None:
-            self.ep_meta, self.model_file = env.get_ep_meta(), env.sim.model.get_xml()
+            self.ep_meta, self.model_file = env.get_ep_meta(), portable_model_xml(env.sim.model.get_xml())
         self.states.append(np.array(env.sim.get_state().flatten()))
         self.gripper.append(env.gripper_opening())
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from pamae.tasks.base import PamaeTask
 from pamae.tasks.demonstrator import ScriptedExpert
-from pamae.tasks.model_xml import checked_model_xml
+from pamae.tasks.model_xml import checked_model_xml, portable_model_xml
 from pamae.tasks.physics import mj_data, warning_counts
 
 
@@ -93,7 +93,7 @@ def run_expert_episode(
         seed=int(seed),
         instruction=env.instruction,
         ep_meta=env.get_ep_meta(),
-        model_file=env.sim.model.get_xml(),
+        model_file=portable_model_xml(env.sim.model.get_xml()),  # the same bytes in every clone
         success=False,
     )
     for _ in range(max_steps or env.horizon):
