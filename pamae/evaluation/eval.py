@@ -64,6 +64,20 @@ def write_tables(tables: dict[Path, pd.DataFrame], overwrite: bool) -> None:
             write_table(frame, tmp, STEP)
 
 
+def labelled_tables(
+    episodes: pd.DataFrame, chunks: pd.DataFrame, method: str, force_experts: list[int] | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The engine's tables as `pamae eval` writes them: `method` first, the episodes'
+    `forced_experts` ("2,3,0", "" when routing is free) last. One place, so that a policy
+    evaluated outside this command (studies/lerobot_reference.py) writes the same columns."""
+    episodes, chunks = episodes.copy(), chunks.copy()
+    episodes.insert(0, "method", method)
+    episodes["forced_experts"] = ",".join(map(str, force_experts or []))
+    if len(chunks):
+        chunks.insert(0, "method", method)
+    return episodes, chunks
+
+
 def expert_ids(text: str) -> list[int]:
     """--force-experts "2,3,0" -> [2, 3, 0]."""
     try:
@@ -192,10 +206,7 @@ def run(args: argparse.Namespace) -> None:
         action_noise=noise,
         batch=settings["batch"],
     )
-    episodes.insert(0, "method", args.method)
-    episodes["forced_experts"] = ",".join(map(str, args.force_experts or []))
-    if len(chunks):
-        chunks.insert(0, "method", args.method)
+    episodes, chunks = labelled_tables(episodes, chunks, args.method, args.force_experts)
     write_tables({args.routing_out: chunks, args.out: episodes}, args.overwrite)
     failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
     print(
