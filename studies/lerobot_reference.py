@@ -57,11 +57,13 @@ ACT_SETTINGS: dict[str, Any] = {
     "policy.push_to_hub": False,
     "policy.vision_backbone": "resnet18",
     "policy.pretrained_backbone_weights": None,  # from scratch, as our methods' encoders
-    "policy.replace_final_stride_with_dilation": False,
+    "policy.replace_final_stride_with_dilation": 0,  # an int field in ACTConfig
     "policy.n_obs_steps": 1,
     "policy.chunk_size": 16,
     "policy.n_action_steps": 8,  # only lerobot's select_action uses it; our engine executes E
     "policy.temporal_ensemble_coeff": None,
+    "policy.pre_norm": False,
+    "policy.feedforward_activation": "relu",
     "policy.dim_model": 256,
     "policy.n_heads": 8,
     "policy.dim_feedforward": 1024,
