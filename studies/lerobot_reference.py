@@ -15,7 +15,8 @@ that venv's site-packages, appended after the scratch venv's own (PAMAE_VENV, de
         --task drawer_cycle --seed 0 --config config.yaml --scale cpu --out act_drawer_cycle.parquet
 
 `train` writes --out/train (lerobot-train's output_dir: checkpoints/<step>/pretrained_model),
---out/train.log (lerobot-train's log) and --out/command.json (the exact argv). `eval` reads
+--out/train.log (lerobot-train's log), --out/command.json (the exact argv) and
+--out/summary.json (the log's step times, wall and CPU seconds of the whole run). `eval` reads
 the trial settings (trials, E, time limit, batch, eval_seed_start, randomization) from the
 config's scale as `pamae eval` does, each flag of pamae.evaluation.eval.SETTINGS overriding one.
 """
@@ -26,9 +27,11 @@ import argparse
 import json
 import os
 import re
+import resource
 import site
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -158,24 +161,28 @@ def train(args: argparse.Namespace) -> None:
     }
     (args.out / "command.json").write_text(json.dumps({"argv": argv, "threads": args.threads}, indent=1))
     log = args.out / "train.log"
+    start = time.monotonic()
     with log.open("w") as out:
         done = subprocess.run(argv, stdout=out, stderr=subprocess.STDOUT, env=env, check=False)
+    wall = time.monotonic() - start
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)  # lerobot-train's CPU time, start-up included
     lines = step_times(log.read_text())
     if done.returncode != 0:
         print(log.read_text()[-4000:], file=sys.stderr)
         raise SystemExit(f"lerobot-train failed (exit {done.returncode}); log {log}")
     update = [line["update_s"] for line in lines]
-    print(
-        json.dumps(
-            {
-                "out": str(args.out),
-                "steps": args.steps,
-                "log_lines": lines,
-                "update_s_mean": float(np.mean(update)) if update else None,
-                "checkpoint": str(checkpoint_dir(args.out)),
-            }
-        )
-    )
+    summary = {
+        "out": str(args.out),
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "log_lines": lines,
+        "update_s_median": float(np.median(update)) if update else None,
+        "wall_s": round(wall, 1),
+        "cpu_s": round(child.ru_utime + child.ru_stime, 1),
+        "checkpoint": str(checkpoint_dir(args.out)),
+    }
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary))
 
 
 def checkpoint_dir(path: Path) -> Path:
@@ -289,6 +296,7 @@ def evaluate(args: argparse.Namespace) -> None:
     from pamae.evaluation.eval import SETTINGS, labelled_tables
 
     torch.set_num_threads(args.threads)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local checkpoint: nothing to download
     config, settings = step_config(args, SETTINGS)
     check_trial_seeds(config, args.seed, settings["trials"], settings["eval_seed_start"])
     output_file(args.out, "--out")
