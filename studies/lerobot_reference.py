@@ -231,10 +231,10 @@ class LeRobotChunkPolicy:
             raise ValueError("the policy ensembles chunks over time: set temporal_ensemble_coeff None")
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
         self.image_keys = list(config.image_features)
-        sizes = {tuple(config.image_features[key].shape) for key in self.image_keys}
-        if len(sizes) != 1 or (shape := sizes.pop())[0] != 3 or shape[1] != shape[2]:
-            raise ValueError(f"expected square RGB cameras of one size, got {sizes}")
-        self.image_size = int(shape[1])
+        shapes = {key: tuple(config.image_features[key].shape) for key in self.image_keys}
+        if len(set(shapes.values())) != 1 or any(s[0] != 3 or s[1] != s[2] for s in shapes.values()):
+            raise ValueError(f"expected square RGB cameras of one size, got {shapes}")
+        self.image_size = int(shapes[self.image_keys[0]][1])
         self.horizon = int(config.chunk_size)
 
     def new_episode(self, seed: int) -> None:
