@@ -231,6 +231,8 @@ class LeRobotChunkPolicy:
             raise ValueError("the policy ensembles chunks over time: set temporal_ensemble_coeff None")
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
         self.image_keys = list(config.image_features)
+        if not self.image_keys:
+            raise ValueError("the policy reads no camera; our engine renders both for it")
         shapes = {key: tuple(config.image_features[key].shape) for key in self.image_keys}
         if len(set(shapes.values())) != 1 or any(s[0] != 3 or s[1] != s[2] for s in shapes.values()):
             raise ValueError(f"expected square RGB cameras of one size, got {shapes}")
