@@ -33,7 +33,7 @@ echo "== 2 trials of seed 0's trial states (${CONFIG:-config.yaml}, scale ${SCAL
     --config "${CONFIG:-$repo/config.yaml}" --scale "${SCALE:-cpu}" --trials 2 --out "$work/act.parquet"
 
 echo "== the table, read back"
-"$PAMAE_VENV/bin/python" - "$work/act.parquet" <<'EOF'
+PYTHONPATH="$repo" "$PAMAE_VENV/bin/python" - "$work/act.parquet" <<'EOF'
 import sys
 
 from pamae.common.table_digest import read_verified
