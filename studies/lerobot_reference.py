@@ -353,7 +353,9 @@ def main(argv: list[str] | None = None) -> None:
     fit.add_argument("--encoder-layers", type=int, default=ACT_SETTINGS["policy.n_encoder_layers"])
     fit.add_argument("--lr", type=float, default=ACT_SETTINGS["policy.optimizer_lr"])
     fit.add_argument("--num-workers", type=int, default=0, help="data loader workers (default 0)")
-    fit.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    fit.add_argument(
+        "--threads", type=int, default=1, help="torch CPU threads (default 1: faster beside other jobs)"
+    )
     fit.add_argument("--log-freq", type=int, default=100)
     fit.add_argument("--save-freq", type=int, default=0, help="0: at the end only")
     run = commands.add_parser("eval", help="our engine on pamae eval's trial states (eval --help: its flags)")
