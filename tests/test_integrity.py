@@ -675,9 +675,9 @@ JOB = """
 import os, sys, time
 from pamae.cli import stop_with_snakemake
 watched = stop_with_snakemake(grace_s=60)
-open(sys.argv[1] + ".tmp", "w").write(f"{os.getpid()} {watched}")
-os.replace(sys.argv[1] + ".tmp", sys.argv[1])
-try:
+try:  # before "started" is written: the interrupt may come at once after it
+    open(sys.argv[1] + ".tmp", "w").write(f"{os.getpid()} {watched}")
+    os.replace(sys.argv[1] + ".tmp", sys.argv[1])
     time.sleep(60)
 except KeyboardInterrupt:
     open(sys.argv[2], "w").write("interrupted")
