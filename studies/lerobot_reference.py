@@ -294,8 +294,7 @@ def evaluate(args: argparse.Namespace) -> None:
     from pamae.common.atomic import atomic_files, check_file_outputs, written_by
     from pamae.common.settings import check_trial_seeds, output_file, step_config
     from pamae.common.table_digest import write_table
-    from pamae.evaluation import engine
-    from pamae.evaluation.eval import SETTINGS, labelled_tables
+    from pamae.evaluation.eval import SETTINGS, evaluate_trials, labelled_tables
 
     torch.set_num_threads(args.threads)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local checkpoint: nothing to download
@@ -304,18 +303,7 @@ def evaluate(args: argparse.Namespace) -> None:
     output_file(args.out, "--out")
     check_file_outputs([args.out], args.overwrite, written_by(STEP), "an evaluation table")
     policy = load_act(args.policy)
-    episodes, chunks = engine.evaluate(
-        policy,
-        args.task,
-        args.seed,
-        settings["trials"],
-        settings["eval_seed_start"],
-        settings["execute"],
-        {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")},
-        settings["randomization"],
-        max_steps=settings["max_steps"],
-        batch=settings["batch"],
-    )
+    episodes, chunks = evaluate_trials(policy, args.task, args.seed, settings)
     episodes, _ = labelled_tables(episodes, chunks, args.method)
     with atomic_files([args.out], args.overwrite, written_by(STEP), "an evaluation table") as (tmp,):
         write_table(episodes, tmp, STEP)

@@ -64,6 +64,26 @@ def write_tables(tables: dict[Path, pd.DataFrame], overwrite: bool) -> None:
             write_table(frame, tmp, STEP)
 
 
+def evaluate_trials(
+    policy, task: str, seed: int, settings: dict, action_noise: float = 0.0
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The engine's rollouts under `pamae eval`'s resolved SETTINGS: one call, so that a policy
+    evaluated outside this command (studies/lerobot_reference.py) gets the same trials."""
+    return evaluate(
+        policy,
+        task,
+        seed,
+        settings["trials"],
+        settings["eval_seed_start"],
+        settings["execute"],
+        {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")},
+        settings["randomization"],
+        max_steps=settings["max_steps"],
+        action_noise=action_noise,
+        batch=settings["batch"],
+    )
+
+
 def labelled_tables(
     episodes: pd.DataFrame, chunks: pd.DataFrame, method: str, force_experts: list[int] | None = None
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -193,19 +213,7 @@ def run(args: argparse.Namespace) -> None:
         args.policy, force_experts=args.force_experts, device=args.device, precision=args.precision
     )
     check_method_name(config, args, policy.method.name, variant=noise != 0 or bool(args.force_experts))
-    episodes, chunks = evaluate(
-        policy,
-        args.task,
-        args.seed,
-        settings["trials"],
-        settings["eval_seed_start"],
-        settings["execute"],
-        {key: settings[key] for key in ("delta_g", "delta_v", "delta_c")},
-        settings["randomization"],
-        max_steps=settings["max_steps"],
-        action_noise=noise,
-        batch=settings["batch"],
-    )
+    episodes, chunks = evaluate_trials(policy, args.task, args.seed, settings, action_noise=noise)
     episodes, chunks = labelled_tables(episodes, chunks, args.method, args.force_experts)
     write_tables({args.routing_out: chunks, args.out: episodes}, args.overwrite)
     failures = episodes.loc[episodes["failure"] != "", "failure"].tolist()
