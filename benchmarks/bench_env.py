@@ -15,6 +15,10 @@ from __future__ import annotations
 import argparse
 import time
 
+# isort: split
+import pamae.tasks.sim  # noqa: F401  first: MUJOCO_GL=egl before mujoco binds its GL backend
+
+# isort: split
 import mujoco
 import numpy as np
 

@@ -31,6 +31,7 @@ tables must be the same: the images are).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from collections import defaultdict
 from contextlib import contextmanager
@@ -42,7 +43,7 @@ import pamae.evaluation.engine
 from pamae.common.config import load_config
 from pamae.evaluation.engine import evaluate
 from pamae.models.policy import Policy, load_policy
-from pamae.tasks.base import PamaeTask
+from pamae.tasks.base import PamaeTask, mujoco_default_geometry
 from pamae.tasks.lean_control import robosuite_control
 
 CONFIG = load_config()  # the default scale's phase labeler, trial seeds and randomization
@@ -107,6 +108,7 @@ def timed(seconds: dict[str, float]):
             if _label in running:  # a nested call (a borrowed renderer renders through its owner)
                 return _original(*args, **kwargs)
             running.add(_label)
+            seconds[f"{_label} calls"] += 1
             started = time.perf_counter()
             try:
                 return _original(*args, **kwargs)
@@ -161,6 +163,12 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's time limit")
     parser.add_argument("--batch", type=int, default=None, help="trials in lockstep now (default: all)")
     parser.add_argument("--rounds", type=int, default=1, help="now / robosuite-renderer job pairs")
+    parser.add_argument(
+        "--default-geometry-before",
+        action="store_true",
+        help="the robosuite-renderer jobs also draw MuJoCo's default geometry (evaluation before "
+        "2026-12-22; the images, so the episode tables, may then differ)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
@@ -181,15 +189,17 @@ def main() -> None:
         f"zero actions, same steps: {zero_s:.1f} s; now without building its envs {in_loop:.1f} s: "
         f"policy overhead {100 * (in_loop / zero_s - 1):.0f}%"
     )
-    other = now_s - sum(parts.values())
+    times = {label: value for label, value in parts.items() if not label.endswith(" calls")}
+    other = now_s - sum(times.values())
     print(
         "now, where the time goes: "
-        + ", ".join(f"{label} {value:.1f} s" for label, value in parts.items())
+        + ", ".join(f"{label} {value:.1f} s" for label, value in times.items())
         + f", the rest (env building, logs, tables) {other:.1f} s"
     )
     same, lines = True, []
+    before_geometry = mujoco_default_geometry if args.default_geometry_before else contextlib.nullcontext
     for index in range(args.rounds):
-        with robosuite_rendering():
+        with robosuite_rendering(), before_geometry():
             old_s, old, old_parts = job(policy, args, batch=args.batch or args.trials)
         if index:  # round 0 reuses the "now" job and the zero-action run above
             now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
@@ -198,13 +208,16 @@ def main() -> None:
         overhead = 100 * ((now_s - parts["env building"]) / zero_s - 1)
         old_overhead = 100 * ((old_s - old_parts["env building"]) / zero_s - 1)
         ratio = old_parts["rendering"] / max(parts["rendering"], 1e-9)
+        per_pair = [1e3 * p["rendering"] / max(p["rendering calls"], 1) for p in (old_parts, parts)]
         lines.append(
             f"round {index}: rendering robosuite {old_parts['rendering']:.3f} s, shared renderer "
-            f"{parts['rendering']:.3f} s ({ratio:.2f}x); env building {old_parts['env building']:.1f} s, "
+            f"{parts['rendering']:.3f} s ({ratio:.2f}x; per pair {per_pair[0]:.2f} / {per_pair[1]:.2f} ms, "
+            f"{per_pair[0] / max(per_pair[1], 1e-9):.2f}x); env building {old_parts['env building']:.1f} s, "
             f"{parts['env building']:.1f} s; policy overhead robosuite {old_overhead:.0f}%, "
             f"now {overhead:.0f}%"
         )
-    print(f"rendering, {args.rounds} round(s) taking turns; same episode table: {same}")
+    geometry = ", robosuite's on MuJoCo's default geometry" if args.default_geometry_before else ""
+    print(f"rendering, {args.rounds} round(s) taking turns{geometry}; same episode table: {same}")
     print("\n".join(lines))
 
 

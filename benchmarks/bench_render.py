@@ -20,7 +20,8 @@ then the per-episode cost of `pamae render`'s scene restore (`restore_scene`): w
 offscreen renderer (a new render context per episode) and without (the shared renderer); and
 with --store-episodes N, `pamae render` itself (`render_store`) on a store of N expert demos of
 the task, taking turns with the way it rendered before (robosuite's offscreen renderer, its
-`sim.render` per camera, no frozen heap): frames/s both ways, per round.
+`sim.render` per camera, no frozen heap, MuJoCo's default geometry, on a store collected
+with it, as the stores were before 2026-12-22): frames/s both ways, per round.
 Prints frame pairs/s (median over rounds, with the range), ms per pair, CPU ms per pair (all
 threads of the process: what a loaded machine pays) and the ratio to the raw two-call path;
 whether the images are bitwise those of robosuite is checked on every state.
@@ -62,6 +63,9 @@ if ARGS.threads is not None:  # llvmpipe reads it when the first GL context is m
     os.environ["LP_NUM_THREADS"] = str(ARGS.threads)
 
 # isort: split
+import pamae.tasks.sim  # noqa: E402,F401  first: MUJOCO_GL=egl before mujoco binds its GL backend
+
+# isort: split
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -69,7 +73,7 @@ import pamae.data.render  # noqa: E402
 from pamae.data.collect import collect  # noqa: E402
 from pamae.data.store import read_store  # noqa: E402
 from pamae.tasks import make_env  # noqa: E402
-from pamae.tasks.base import PamaeTask  # noqa: E402
+from pamae.tasks.base import PamaeTask, mujoco_default_geometry  # noqa: E402
 from pamae.tasks.rollout import restore_scene  # noqa: E402
 
 EMPTY_XML = """<mujoco><visual><global offwidth="{w}" offheight="{h}"/><quality offsamples="0"/></visual>
@@ -162,7 +166,8 @@ def restore_seconds(task: str, size: int, episodes: int, robosuite_context: bool
 
 @contextlib.contextmanager
 def render_store_before() -> Iterator[None]:
-    """`render_store` as it was: robosuite's offscreen renderer, `sim.render`, no frozen heap."""
+    """`render_store` as it was: robosuite's offscreen renderer, `sim.render`, no frozen heap,
+    MuJoCo's default geometry."""
     module = pamae.data.render
     robosuite, heap, draw = module.robosuite, module.frozen_heap, PamaeTask.render_cameras
 
@@ -174,7 +179,8 @@ def render_store_before() -> Iterator[None]:
     module.robosuite, module.frozen_heap = WithRenderer, contextlib.nullcontext
     PamaeTask.render_cameras = PamaeTask.robosuite_camera_images
     try:
-        yield
+        with mujoco_default_geometry():
+            yield
     finally:
         module.robosuite, module.frozen_heap = robosuite, heap
         PamaeTask.render_cameras = draw
@@ -183,7 +189,8 @@ def render_store_before() -> Iterator[None]:
 def time_render_store(task: str, size: int, episodes: int, rounds: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         demos = Path(tmp) / "demos"
-        collect(task, episodes, seed=0, out=demos, show_progress=False)
+        with mujoco_default_geometry():  # a store as they were collected: restoring it re-edits the model
+            collect(task, episodes, seed=0, out=demos, show_progress=False)
         frames = len(read_store(demos, columns=["index"]).frames)
         rates: dict[str, list[float]] = {"before": [], "now": []}
         for index in range(rounds):

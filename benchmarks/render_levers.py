@@ -1,34 +1,43 @@
-"""What the render settings that change pixels would save: CPU per camera pair of `render_cameras`
-and the pixels that change, for each lever alone and together.
+"""What the pixel-changing render settings save: CPU per camera pair of `render_cameras` and the
+pixels that change, against MuJoCo's default geometry, for each lever alone, all together, and
+as adopted in `PamaeTask.edit_model_xml` (`coarse_geometry`, 2026-12-22).
 
     python benchmarks/render_levers.py [--task shelf_insert] [--pairs 60]
 
-One task state (episode 3, five random steps), both 84 px cameras, a new render context per
-setting (the settings are read when the context is built): no skybox, a coarser floor grid
-(the floor plane's third size), fewer slices and stacks for the built-in primitives
-(`<visual><quality numslices numstacks>`: cylinders, spheres, capsules). CPU time is the
-calling thread's (llvmpipe draws in it with LP_NUM_THREADS=0), steadier than wall time on a
-loaded machine. docs/rendering.md has the figures.
+One task state (episode 3, five random steps), both 84 px cameras. The levers are applied to an
+env built with MuJoCo's defaults (`mujoco_default_geometry`), a new render context per
+setting (the settings are read when the context is built): no skybox, a coarser floor grid (the
+floor plane's third size), fewer slices and stacks for the built-in primitives (`<visual><quality
+numslices numstacks>`: cylinders, spheres, capsules). "adopted" is a second env built with today's
+model edits in the same state; its images must equal "all three" bitwise. CPU time is the calling
+thread's (llvmpipe draws in it with LP_NUM_THREADS=0), steadier than wall time on a loaded
+machine. docs/rendering.md has the figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
+# isort: split
+import pamae.tasks.sim  # noqa: F401  first: MUJOCO_GL=egl before mujoco binds its GL backend
+
+# isort: split
 import mujoco
 import numpy as np
 
 from pamae.tasks import make_env
+from pamae.tasks.base import mujoco_default_geometry
 from pamae.tasks.camera_renderer import CameraRenderer
 
 LEVERS = {
-    "now": {},
+    "defaults again": {},
     "no skybox": {"skybox": False},
     "floor grid 0.5 m": {"floor_spacing": 0.5},
     "slices 16, stacks 8": {"slices": 16, "stacks": 8},
     "slices 12, stacks 6": {"slices": 12, "stacks": 6},
-    "all three (floor 0.5, 12/6)": {"skybox": False, "floor_spacing": 0.5, "slices": 12, "stacks": 6},
+    "all three": {"skybox": False, "floor_spacing": 0.5, "slices": 12, "stacks": 6},
 }
 
 
@@ -53,26 +62,45 @@ def timed_images(env, pairs: int, skybox=True, floor_spacing=None, slices=None, 
         quality.numslices, quality.numstacks, model.geom_size[floor, 2] = saved
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="shelf_insert")
-    parser.add_argument("--pairs", type=int, default=60)
-    args = parser.parse_args()
-    env = make_env(args.task, camera_size=84, observations=False)
+def env_in_benchmark_state(task: str, cheap_geometry: bool):
+    """The task at episode 3 after five seeded random steps, with or without today's model edits."""
+    with contextlib.nullcontext() if cheap_geometry else mujoco_default_geometry():
+        env = make_env(task, camera_size=84, observations=False)
     env.reset_episode(3)
     rng = np.random.default_rng(0)
     for _ in range(5):
         env.step(rng.uniform(-1, 1, 7))
     env.render_cameras()
-    base_ms, base = timed_images(env, args.pairs)
-    print(f"{args.task}, 84 px, CPU ms per pair; changed pixels per camera (of {84 * 84}), largest change")
-    for name, lever in LEVERS.items():
-        ms, images = timed_images(env, args.pairs, **lever)
-        diff = {k: np.abs(images[k].astype(int) - base[k].astype(int)) for k in base}
-        changed = ", ".join(f"{k} {int((d.max(-1) > 0).sum())}" for k, d in diff.items())
-        largest = max(int(d.max()) for d in diff.values())
-        print(f"{name:30s} {ms:5.2f} ms  {base_ms / ms:4.2f}x  {changed}  max {largest}")
-    env.close()
+    return env
+
+
+def compared(name: str, base_ms: float, base: dict, ms: float, images: dict) -> str:
+    diff = {k: np.abs(images[k].astype(int) - base[k].astype(int)) for k in base}
+    changed = ", ".join(f"{k} {int((d.max(-1) > 0).sum())}" for k, d in diff.items())
+    largest = max(int(d.max()) for d in diff.values())
+    return f"{name:30s} {ms:5.2f} ms  {base_ms / ms:4.2f}x  {changed}  max {largest}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="shelf_insert")
+    parser.add_argument("--pairs", type=int, default=60)
+    args = parser.parse_args()
+    before = env_in_benchmark_state(args.task, cheap_geometry=False)
+    base_ms, base = timed_images(before, args.pairs)
+    print(
+        f"{args.task}, 84 px, CPU ms per pair against MuJoCo's default geometry ({base_ms:.2f} ms); "
+        f"changed pixels per camera (of {84 * 84}), largest change"
+    )
+    results = {name: timed_images(before, args.pairs, **lever) for name, lever in LEVERS.items()}
+    before.close()
+    adopted = env_in_benchmark_state(args.task, cheap_geometry=True)
+    results["adopted"] = timed_images(adopted, args.pairs)
+    adopted.close()
+    for name, (ms, images) in results.items():
+        print(compared(name, base_ms, base, ms, images))
+    same = all(np.array_equal(results["adopted"][1][k], results["all three"][1][k]) for k in base)
+    print(f"adopted images equal 'all three': {same}")
 
 
 if __name__ == "__main__":

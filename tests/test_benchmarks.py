@@ -5,6 +5,7 @@ Snakemake benchmark files) are built tiny here. expert_specialization.py and
 validation_pairs.py have theirs in test_validation.py.
 """
 
+import os
 import re
 import subprocess
 import sys
@@ -29,10 +30,12 @@ NUMBER = r"(-?\d+(?:\.\d+)?)"
 
 
 def run_script(script: str, *args, cwd: Path) -> list[str]:
-    """The script's printed lines; it must exit 0."""
+    """The script's printed lines; it must exit 0. Run as a user runs it by hand: without the
+    GL settings `make` exports (a script that imported mujoco before pamae drew garbage so)."""
     folder = BENCHMARKS if (BENCHMARKS / script).exists() else STUDIES
     command = [sys.executable, str(folder / script), *map(str, args)]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=cwd)
+    environ = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=cwd, env=environ)
     assert result.returncode == 0, result.stderr[-2000:]
     return result.stdout.splitlines()
 
@@ -187,25 +190,28 @@ def test_bench_eval_runs_a_job_both_ways_with_the_same_episodes(checkpoint, tmp_
     now_s, now_rate, ratio = map(
         float, match(rf"now    :\s+{NUMBER} s\s+{NUMBER} episodes/s  \({NUMBER}x\)", lines[2])
     )
-    assert before_rate == pytest.approx(3 / before_s, rel=0.05) and now_rate == pytest.approx(
-        3 / now_s, rel=0.05
-    )
-    assert ratio == pytest.approx(before_s / now_s, rel=0.05)
+    # seconds are printed to 0.1 s, rates and the ratio from the unrounded seconds
+    assert 3 / (before_s + 0.05) <= before_rate <= 3 / max(before_s - 0.05, 1e-3)
+    assert 3 / (now_s + 0.05) <= now_rate <= 3 / max(now_s - 0.05, 1e-3)
+    assert ratio == pytest.approx(now_rate / before_rate, rel=0.01)
     assert re.fullmatch(rf"zero actions, same steps: {NUMBER} s; .*policy overhead -?\d+%", lines[3]), lines[
         3
     ]
     parts = dict(re.findall(r"(env building|rendering|policy inference|env steps) (\d+\.\d) s", lines[4]))
     assert parts.keys() == {"env building", "rendering", "policy inference", "env steps"}
     assert lines[5] == "rendering, 1 round(s) taking turns; same episode table: True"
-    old, new, ratio, old_building, new_building = map(
+    old, new, ratio, old_pair, new_pair, pair_ratio, old_building, new_building = map(
         float,
         match(
-            rf"round 0: rendering robosuite {NUMBER} s, shared renderer {NUMBER} s \({NUMBER}x\); "
+            rf"round 0: rendering robosuite {NUMBER} s, shared renderer {NUMBER} s \({NUMBER}x; "
+            rf"per pair {NUMBER} / {NUMBER} ms, {NUMBER}x\); "
             rf"env building {NUMBER} s, {NUMBER} s; policy overhead robosuite -?\d+%, now -?\d+%",
             lines[6],
         ),
     )
     assert old > 0 and new > 0 and ratio == pytest.approx(old / new, rel=0.05)
+    # the same trajectories, so as many pairs both ways: the per-pair ratio is the total's
+    assert old_pair > 0 and new_pair > 0 and pair_ratio == pytest.approx(ratio, rel=0.05)
     assert old_building > 0 and new_building > 0
 
 
@@ -308,16 +314,19 @@ def test_diagnostics_normalization_measures_the_half_range_in_stds(tmp_path):
     assert float(rows["dx"][-1]) == 4.0 and float(rows["gripper"][-1]) == 2.0 and float(rows["dx"][-2]) == 1.0
 
 
-def test_render_levers_changes_no_pixel_for_now_and_some_for_fewer_slices(tmp_path):
+def test_render_levers_adopted_geometry_equals_the_levers_applied_live(tmp_path):
     lines = run_script("render_levers.py", "--pairs", "1", cwd=tmp_path)
-    assert lines[0].startswith("shelf_insert, 84 px, CPU ms per pair")
+    assert lines[0].startswith("shelf_insert, 84 px, CPU ms per pair against MuJoCo's default geometry")
     rows = {}
-    for line in lines[1:]:
+    for line in lines[1:-1]:
         name, ms, ratio, agent, wrist, largest = match(
             rf"(.+?)\s+{NUMBER} ms\s+{NUMBER}x\s+agentview (\d+), robot0_eye_in_hand (\d+)\s+max (\d+)", line
         )
         assert float(ms) > 0 and float(ratio) > 0
         rows[name] = (int(agent) + int(wrist), int(largest))
-    assert len(rows) == 6
-    assert rows["now"] == (0, 0)  # a second context draws the same pixels
+    assert len(rows) == 7
+    assert rows["defaults again"] == (0, 0)  # a second context draws the same pixels
+    assert rows["no skybox"] == (0, 0)  # no camera sees the sky
     assert rows["slices 12, stacks 6"][0] > 0  # coarser primitives change the table legs' outlines
+    assert rows["adopted"] == rows["all three"]
+    assert lines[-1] == "adopted images equal 'all three': True"

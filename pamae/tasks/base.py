@@ -33,7 +33,8 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any, ClassVar
 
 import numpy as np
@@ -54,10 +55,46 @@ CAMERAS = ("agentview", "robot0_eye_in_hand")
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
+# geometry the software rasterizer draws for almost no pixel (benchmarks/render_levers.py, 2.2x
+# less CPU per frame pair on Shelf-Insert): MuJoCo's defaults are 28 slices, 16 stacks and a
+# 0.125 m floor grid; the skybox is removed outright (no camera sees the sky)
+PRIMITIVE_SLICES, PRIMITIVE_STACKS = 12, 6
+FLOOR_GRID_SPACING = 0.5  # metres between the floor plane's rendering subdivisions
+
+
+@contextmanager
+def mujoco_default_geometry() -> Iterator[None]:
+    """Envs built inside draw MuJoCo's default geometry, as the stores before 2026-12-22 were
+    drawn (`PamaeTask.cheap_geometry` off): for benchmarks that time the way before."""
+    saved = PamaeTask.cheap_geometry
+    PamaeTask.cheap_geometry = False
+    try:
+        yield
+    finally:
+        PamaeTask.cheap_geometry = saved
+
+
+def coarse_geometry(root: ET.Element) -> None:
+    """Drop the geometry that buys almost no pixel (docs/rendering.md): the skybox, the floor's
+    fine grid, the built-in primitives' fine tessellation. Physics is untouched."""
+    quality = root.find("visual/quality")
+    quality.set("numslices", str(PRIMITIVE_SLICES))
+    quality.set("numstacks", str(PRIMITIVE_STACKS))
+    for asset in root.iter("asset"):
+        for texture in asset.findall("texture"):
+            if texture.get("type") == "skybox":
+                asset.remove(texture)
+    for geom in root.iter("geom"):
+        if geom.get("type") == "plane" and geom.get("size"):
+            sizes = geom.get("size").split()
+            geom.set("size", " ".join([*sizes[:2], str(FLOOR_GRID_SPACING)]))
 
 
 class PamaeTask(TaskCameras, StagedReward, ManipulationEnv):
     """Base class of the five multi-stage tasks (one Panda, OSC_POSE delta, 20 Hz)."""
+
+    # False draws MuJoCo's default geometry (before 2026-12-22's stores): for benchmarks only
+    cheap_geometry: ClassVar[bool] = True
 
     task_id: ClassVar[str] = ""
     short_name: ClassVar[str] = ""
@@ -274,7 +311,10 @@ class PamaeTask(TaskCameras, StagedReward, ManipulationEnv):
         return observables
 
     def edit_model_xml(self, xml_str: str) -> str:
-        """Cheap software rendering: no MSAA, small shadow maps, no reflections, tight buffer."""
+        """Cheap software rendering (docs/rendering.md): no MSAA, small shadow maps, no reflections,
+        a tight buffer, and no geometry that buys no pixel: no skybox (no camera sees the sky), a
+        coarse floor grid, coarser spheres and cylinders. Idempotent: a stored episode's XML,
+        edited once at collection, is edited again when it is restored."""
         xml_str = super().edit_model_xml(xml_str)
         root = ET.fromstring(xml_str)
         visual = root.find("visual")
@@ -285,6 +325,8 @@ class PamaeTask(TaskCameras, StagedReward, ManipulationEnv):
             quality = ET.SubElement(visual, "quality")
         quality.set("offsamples", "0")
         quality.set("shadowsize", "1024")
+        if self.cheap_geometry:
+            coarse_geometry(root)
         global_ = visual.find("global")
         if global_ is None:
             global_ = ET.SubElement(visual, "global")
