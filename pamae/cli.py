@@ -89,6 +89,11 @@ def stop_with_snakemake(grace_s: float = STOP_GRACE_S) -> int | None:
         fd = os.pidfd_open(pid)
     except OSError:  # gone already, or no pidfd support in this kernel
         return None
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if in_main_thread and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # started from a background shell (`nohup snakemake ... &`), the job inherits SIGINT
+        # ignored, and the watcher's interrupt would not land: only the SIGKILL after grace_s
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def watch() -> None:
         select.select([fd], [], [])  # a pidfd turns readable when its process ends

@@ -330,3 +330,21 @@ def test_render_levers_adopted_geometry_equals_the_levers_applied_live(tmp_path)
     assert rows["slices 12, stacks 6"][0] > 0  # coarser primitives change the table legs' outlines
     assert rows["adopted"] == rows["all three"]
     assert lines[-1] == "adopted images equal 'all three': True"
+
+
+@pytest.mark.slow  # inductor compiles the step for about a minute
+def test_bench_compile_times_eager_and_compiled_steps_on_the_same_loss(tmp_path):
+    lines = run_script("bench_compile.py", "--scale", "smoke", "--steps", "1", "--rounds", "1", cwd=tmp_path)
+    (compile_s,) = match(
+        rf"scale smoke, pi0, batch \d+, torch \S+, 1 thread\(s\); first compiled step {NUMBER} s", lines[0]
+    )
+    assert float(compile_s) > 0
+    rates = {}
+    for line in lines[1:3]:
+        name, rate, low, high = match(rf"(eager|compiled)\s+{NUMBER} frames/s \({NUMBER}-{NUMBER}\)", line)
+        rates[name] = float(rate)
+        assert float(low) == float(high) == float(rate)  # one round
+    (ratio,) = match(rf"compiled / eager: {NUMBER}x \(rounds .*\)", lines[3])
+    assert float(ratio) == pytest.approx(rates["compiled"] / rates["eager"], rel=0.02)
+    (gap,) = match(r"loss, compiled - eager on the same weights: (\S+)", lines[4])
+    assert abs(float(gap)) < 1e-4  # the compiled step computes the same loss

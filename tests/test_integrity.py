@@ -683,8 +683,10 @@ except KeyboardInterrupt:
     open(sys.argv[2], "w").write("interrupted")
 """
 FAKE_SNAKEMAKE = """
-import subprocess, sys, time
-job, started, ended = sys.argv[1:4]
+import signal, subprocess, sys, time
+job, started, ended, background = sys.argv[1:5]
+if background == "1":  # as `nohup snakemake ... &` starts it: its jobs inherit SIGINT ignored
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 subprocess.Popen(["bash", "-c", f"{sys.executable} {job} {started} {ended}; true"])  # a job's shell
 time.sleep(60)
 """
@@ -698,14 +700,15 @@ def wait_for(path, seconds: float) -> bool:
 
 
 @pytest.mark.skipif(not hasattr(os, "pidfd_open") or not Path("/proc").is_dir(), reason="Linux only")
-def test_a_step_started_by_snakemake_stops_when_snakemake_is_killed(tmp_path):
-    """kill -9 of Snakemake: its job (a grandchild, behind the job's shell) interrupts itself."""
+@pytest.mark.parametrize("background", [False, True], ids=["foreground", "sigint-ignored"])
+def test_a_step_started_by_snakemake_stops_when_snakemake_is_killed(tmp_path, background):
+    """kill -9 of Snakemake: its job (a grandchild, behind the job's shell) interrupts itself,
+    also when it was started with SIGINT ignored (a Snakemake run in a background shell)."""
     (tmp_path / "job.py").write_text(JOB)
     (tmp_path / "snakemake").write_text(FAKE_SNAKEMAKE)
     started, ended = tmp_path / "started", tmp_path / "ended"
-    fake = subprocess.Popen(
-        [sys.executable, str(tmp_path / "snakemake"), *map(str, (tmp_path / "job.py", started, ended))]
-    )
+    arguments = (tmp_path / "job.py", started, ended, int(background))
+    fake = subprocess.Popen([sys.executable, str(tmp_path / "snakemake"), *map(str, arguments)])
     try:
         assert wait_for(started, 60)
         _, watched = started.read_text().split()
