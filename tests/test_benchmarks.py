@@ -7,6 +7,7 @@ validation_pairs.py have theirs in test_validation.py.
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -332,7 +333,11 @@ def test_render_levers_adopted_geometry_equals_the_levers_applied_live(tmp_path)
     assert lines[-1] == "adopted images equal 'all three': True"
 
 
+HAS_CXX = any(map(shutil.which, ("g++", "c++", "clang++")))
+
+
 @pytest.mark.slow  # inductor compiles the step for about a minute
+@pytest.mark.skipif(not HAS_CXX, reason="inductor needs a C++ compiler")
 def test_bench_compile_times_eager_and_compiled_steps_on_the_same_loss(tmp_path):
     lines = run_script("bench_compile.py", "--scale", "smoke", "--steps", "1", "--rounds", "1", cwd=tmp_path)
     (compile_s,) = match(
