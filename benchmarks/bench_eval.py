@@ -91,8 +91,9 @@ def robosuite_rendering():
 
 
 @contextmanager
-def timed(seconds: dict[str, float]):
-    """Accumulate the time spent in env.step, rendering and the policy call into `seconds`."""
+def timed(seconds: dict[str, float], calls: dict[str, int]):
+    """Accumulate the time spent in env.step, rendering and the policy call into `seconds`, and
+    how many (outermost) calls each took into `calls`."""
     patched = [(PamaeTask, "step", "env steps"), (PamaeTask, "render_cameras", "rendering")]
     patched += [(PamaeTask, "robosuite_camera_images", "rendering")]
     patched += [
@@ -108,7 +109,7 @@ def timed(seconds: dict[str, float]):
             if _label in running:  # a nested call (a borrowed renderer renders through its owner)
                 return _original(*args, **kwargs)
             running.add(_label)
-            seconds[f"{_label} calls"] += 1
+            calls[_label] += 1
             started = time.perf_counter()
             try:
                 return _original(*args, **kwargs)
@@ -127,15 +128,16 @@ def timed(seconds: dict[str, float]):
                 delattr(owner, name)
 
 
-def job(policy, args, batch: int) -> tuple[float, object, dict[str, float]]:
+def job(policy, args, batch: int) -> tuple[float, object, dict[str, float], dict[str, int]]:
     seconds: dict[str, float] = defaultdict(float)
+    calls: dict[str, int] = defaultdict(int)
     started = time.perf_counter()
-    with timed(seconds):
+    with timed(seconds, calls):
         episodes, _ = evaluate(
             policy, args.task, 0, args.trials, EVAL_SEED_START, args.execute, THRESHOLDS,
             show_progress=False, max_steps=args.max_steps, randomization=args.randomization, batch=batch,
         )  # fmt: skip
-    return time.perf_counter() - started, episodes, seconds
+    return time.perf_counter() - started, episodes, seconds, calls
 
 
 def zero_action_seconds(policy, args, steps_per_trial: list[int]) -> float:
@@ -173,8 +175,8 @@ def main() -> None:
     torch.set_num_threads(1)
     policy = load_policy(args.policy)
     with before_issue_14():
-        before_s, before, _ = job(policy, args, batch=1)
-    now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
+        before_s, before, _, _ = job(policy, args, batch=1)
+    now_s, now, parts, calls = job(policy, args, batch=args.batch or args.trials)
     zero_s = zero_action_seconds(policy, args, now["steps"].tolist())
     steps = int(now["steps"].sum())
     print(
@@ -189,26 +191,27 @@ def main() -> None:
         f"zero actions, same steps: {zero_s:.1f} s; now without building its envs {in_loop:.1f} s: "
         f"policy overhead {100 * (in_loop / zero_s - 1):.0f}%"
     )
-    times = {label: value for label, value in parts.items() if not label.endswith(" calls")}
-    other = now_s - sum(times.values())
+    other = now_s - sum(parts.values())
     print(
         "now, where the time goes: "
-        + ", ".join(f"{label} {value:.1f} s" for label, value in times.items())
+        + ", ".join(f"{label} {value:.1f} s" for label, value in parts.items())
         + f", the rest (env building, logs, tables) {other:.1f} s"
     )
     same, lines = True, []
     before_geometry = mujoco_default_geometry if args.default_geometry_before else contextlib.nullcontext
     for index in range(args.rounds):
         with robosuite_rendering(), before_geometry():
-            old_s, old, old_parts = job(policy, args, batch=args.batch or args.trials)
+            old_s, old, old_parts, old_calls = job(policy, args, batch=args.batch or args.trials)
         if index:  # round 0 reuses the "now" job and the zero-action run above
-            now_s, now, parts = job(policy, args, batch=args.batch or args.trials)
+            now_s, now, parts, calls = job(policy, args, batch=args.batch or args.trials)
             zero_s = zero_action_seconds(policy, args, now["steps"].tolist())
         same = same and old.equals(now)
         overhead = 100 * ((now_s - parts["env building"]) / zero_s - 1)
         old_overhead = 100 * ((old_s - old_parts["env building"]) / zero_s - 1)
         ratio = old_parts["rendering"] / max(parts["rendering"], 1e-9)
-        per_pair = [1e3 * p["rendering"] / max(p["rendering calls"], 1) for p in (old_parts, parts)]
+        per_pair = [
+            1e3 * p["rendering"] / max(c["rendering"], 1) for p, c in ((old_parts, old_calls), (parts, calls))
+        ]
         lines.append(
             f"round {index}: rendering robosuite {old_parts['rendering']:.3f} s, shared renderer "
             f"{parts['rendering']:.3f} s ({ratio:.2f}x; per pair {per_pair[0]:.2f} / {per_pair[1]:.2f} ms, "

@@ -55,7 +55,7 @@ CAMERAS = ("agentview", "robot0_eye_in_hand")
 # robosuite's geom groups: 0 collision (not drawn), 1 visual (drawn); the offscreen renderer
 # also draws group 2 and skips group 3
 COLLISION_GROUP, VISUAL_GROUP, SHOWN_GROUP, HIDDEN_GROUP = 0, 1, 2, 3
-# geometry the software rasterizer draws for almost no pixel (benchmarks/render_levers.py, 2.2x
+# geometry the software rasterizer draws for almost no pixel (benchmarks/render_levers.py: 1.7-2.2x
 # less CPU per frame pair on Shelf-Insert): MuJoCo's defaults are 28 slices, 16 stacks and a
 # 0.125 m floor grid; the skybox is removed outright (no camera sees the sky)
 PRIMITIVE_SLICES, PRIMITIVE_STACKS = 12, 6
