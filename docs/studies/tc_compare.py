@@ -1,0 +1,51 @@
+"""The Table-Cleaning study's paired comparisons (docs/protocol.md, "Table-Cleaning: what the
+policy lacks"), from the episode tables kept in docs/studies/tc_levers/.
+
+    python docs/studies/tc_compare.py
+
+Per arm: successes of 50 and mean progress; against its reference arm, b and c (exact McNemar)
+and the progress difference with a sign-flip test (100k flips, seed 0).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pamae.reporting.metrics import mcnemar_exact, minimum_detectable_difference
+
+TABLES = Path(__file__).parent / "tc_levers"
+PAIRS = [  # (arm, reference)
+    ("grid5", "base"), ("priv", "base"), ("demos240", "base"), ("base_e4", "base"), ("base_e2", "base"),
+    ("priv_e4", "priv"), ("priv_e2", "priv"), ("steps18k_e8", "base"), ("steps18k_e2", "base_e2"),
+    ("demos240_18k_e8", "base"), ("demos240_18k_e2", "base_e2"),
+]  # fmt: skip
+
+
+def table(name: str) -> pd.DataFrame:
+    return pd.read_parquet(TABLES / f"eval_{name}.parquet").set_index("trial").sort_index()
+
+
+def main() -> None:
+    for name in ("expert", "replay"):
+        ref = pd.read_parquet(TABLES / f"ref_{name}.parquet")
+        print(f"reference {name}: {int(ref['success'].sum())}/{len(ref)}")
+    rng = np.random.default_rng(0)
+    for arm, reference in PAIRS:
+        a, r = table(arm), table(reference)
+        b = int((a["success"] & ~r["success"]).sum())
+        c = int((~a["success"] & r["success"]).sum())
+        d = (a["progress"] - r["progress"]).to_numpy()
+        flips = rng.choice([-1, 1], size=(100_000, len(d)))
+        p = float((np.abs((flips * d).mean(1)) >= abs(d.mean()) - 1e-12).mean())
+        print(
+            f"{arm} vs {reference}: {int(a['success'].sum())}/{len(a)}, progress {a['progress'].mean():.3f}; "
+            f"b = {b}, c = {c}, McNemar p = {mcnemar_exact(b, c):.3g}; progress {d.mean():+.3f} (p = {p:.3f})"
+        )
+    for share in (0.2, 0.3):
+        mde = 100 * minimum_detectable_difference(50, share)
+        print(f"MDE at 50 pairs, discordant share {share}: {mde:.1f} points")
+
+
+if __name__ == "__main__":
+    main()
