@@ -7,7 +7,7 @@ import pytest
 
 from pamae.cli import main as pamae_main
 from pamae.data.collect import collect
-from pamae.data.env_state import read_env_state
+from pamae.data.env_state import read_env_state, read_grounding_targets, read_pointing
 from pamae.data.render import decode_png, render_store, restore_episode
 from pamae.data.store import DATA_FILE, IMAGE_KEYS, read_store
 from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM
@@ -117,6 +117,17 @@ def test_env_state_cli_records_what_the_env_reads_at_each_frame(capsys, demos, t
     assert (heights > 0.75).all()  # on the table (its top at 0.8 m)
     assert values[0][-6:].sum() == 2  # the instruction's object and bin, one-hot
     assert np.abs(values[last] - values[0]).max() > 0.05  # something was carried
+    # the grounding target: the named object's position, then the named bin's, at every frame
+    targets = read_grounding_targets(out, store.frames, demos)
+    named, named_bin = values[:, 42:46].argmax(1), values[:, 46:48].argmax(1)
+    rows = np.arange(len(values))
+    positions = values[:, :42].reshape(-1, 6, 7)[:, :, :3]  # 4 objects, then 2 bins
+    np.testing.assert_array_equal(targets[:, :3], positions[rows, named])
+    np.testing.assert_array_equal(targets[:, 3:], positions[rows, 4 + named_bin])
+    # the pointing targets: every object and bin by its instruction words, in the env state's order
+    names, pointed = read_pointing(out, store.frames, demos)
+    assert names == ["red cube", "green cylinder", "blue bar", "yellow ball", "purple bin", "black bin"]
+    np.testing.assert_array_equal(pointed, positions)
 
 
 def run_cli(capsys, *argv):

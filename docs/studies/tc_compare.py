@@ -22,17 +22,15 @@ PAIRS = [  # (arm, reference)
 ]  # fmt: skip
 
 
-def table(name: str) -> pd.DataFrame:
-    return pd.read_parquet(TABLES / f"eval_{name}.parquet").set_index("trial").sort_index()
+def table(name: str, tables: Path = TABLES) -> pd.DataFrame:
+    return pd.read_parquet(tables / f"eval_{name}.parquet").set_index("trial").sort_index()
 
 
-def main() -> None:
-    for name in ("expert", "replay"):
-        ref = pd.read_parquet(TABLES / f"ref_{name}.parquet")
-        print(f"reference {name}: {int(ref['success'].sum())}/{len(ref)}")
+def compare(pairs: list[tuple[str, str]], tables: Path = TABLES) -> None:
+    """Print each arm's paired comparison with its reference arm (rng seed 0 for the flips)."""
     rng = np.random.default_rng(0)
-    for arm, reference in PAIRS:
-        a, r = table(arm), table(reference)
+    for arm, reference in pairs:
+        a, r = table(arm, tables), table(reference, tables)
         b = int((a["success"] & ~r["success"]).sum())
         c = int((~a["success"] & r["success"]).sum())
         d = (a["progress"] - r["progress"]).to_numpy()
@@ -42,6 +40,13 @@ def main() -> None:
             f"{arm} vs {reference}: {int(a['success'].sum())}/{len(a)}, progress {a['progress'].mean():.3f}; "
             f"b = {b}, c = {c}, McNemar p = {mcnemar_exact(b, c):.3g}; progress {d.mean():+.3f} (p = {p:.3f})"
         )
+
+
+def main() -> None:
+    for name in ("expert", "replay"):
+        ref = pd.read_parquet(TABLES / f"ref_{name}.parquet")
+        print(f"reference {name}: {int(ref['success'].sum())}/{len(ref)}")
+    compare(PAIRS)
     for share in (0.2, 0.3):
         mde = 100 * minimum_detectable_difference(50, share)
         print(f"MDE at 50 pairs, discordant share {share}: {mde:.1f} points")

@@ -31,6 +31,10 @@ GRIPPER_CLOSE = 1.0  # and that closes them
 NUM_PHASES = 3  # rule-based phase labels y in {0, 1, 2}
 # privileged object state (diagnostics only): each task's object poses and task facts, zero-padded
 ENV_STATE_DIM = 48
+# grounding targets (diagnostics only): where the instruction's object is, then where it goes (m)
+GROUNDING_DIM = 6
+# pointing targets (diagnostics only): at most this many named things per task, each a position (m)
+POINTING_MAX = 6
 PHI_DIM = 4
 ARM_DIMS = 6  # a_t[:6] arm command, a_t[6] gripper command; ||a_{t-1}|| is over the arm only
 GRIPPER_FULL_OPEN = 0.08  # q1 - q2 of the Panda fingers when fully open (m)

@@ -35,8 +35,14 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from pamae.common.features import episode_phi, length_t95
-from pamae.data.env_state import read_env_state
+from pamae.common.features import POINTING_MAX, episode_phi, length_t95
+from pamae.data.env_state import (
+    GROUNDING_KEY,
+    POINTING_KEY,
+    read_env_state,
+    read_grounding_targets,
+    read_pointing,
+)
 from pamae.data.labels import check_labels, read_label_table
 from pamae.data.store import (
     DATA_FILE,
@@ -180,7 +186,8 @@ class DemoData:
                 raise ValueError(
                     f"got {len(demo_dirs)} demo stores but {len(files)} {what} files; give one per store"
                 )
-        parts, episode_parts, phases, orders, env_states = [], [], [], [], []
+        parts, episode_parts, phases, orders, env_states, targets, pointed = [], [], [], [], [], [], []
+        self.pointing_names: list[list[str]] = []  # per store, the names of its pointing targets
         self.sources: list[DemoSource] = []
         self.instructions: list[str] = []
         start = 0
@@ -210,6 +217,13 @@ class DemoData:
             )
             if env_state_files is not None:
                 env_states.append(read_env_state(env_state_files[k], frames, Path(root)))
+                columns = pq.read_schema(env_state_files[k]).names
+                if GROUNDING_KEY in columns:
+                    targets.append(read_grounding_targets(env_state_files[k], frames, Path(root)))
+                if POINTING_KEY in columns:
+                    names, positions = read_pointing(env_state_files[k], frames, Path(root))
+                    self.pointing_names.append(names)
+                    pointed.append(positions)
             self.sources.append(
                 DemoSource(
                     str(root),
@@ -243,6 +257,14 @@ class DemoData:
         self.images = self._decode(demo_dirs, orders) if load_images else None
         # the privileged object state (diagnostic variants only), raw
         self.env_state = torch.from_numpy(np.concatenate(env_states)) if env_states else None
+        # the grounding auxiliary objective's labels (pi0_grounded), where every file has them
+        self.grounding = (
+            torch.from_numpy(np.concatenate(targets)) if targets and len(targets) == len(env_states) else None
+        )
+        # and the pointing objective's (pi0_pointing): every named thing's position
+        self.pointing = (
+            torch.from_numpy(np.concatenate(pointed)) if pointed and len(pointed) == len(env_states) else None
+        )
 
     def _decode(self, demo_dirs: list[Path], orders: list[np.ndarray]) -> torch.Tensor:
         """All images in one preallocated tensor, in global frame order (no concatenation copy)."""
@@ -300,6 +322,15 @@ class DemoData:
         """Instruction ids per episode (E, max_tokens)."""
         return torch.stack([tokenizer.encode(text, max_tokens) for text in self.instructions])
 
+    def pointing_tokens(self, tokenizer: WordTokenizer, max_tokens: int) -> torch.Tensor:
+        """Ids of each store's pointing-target names (S, POINTING_MAX, max_tokens), 0 where a
+        store names fewer things."""
+        out = torch.zeros((len(self.pointing_names), POINTING_MAX, max_tokens), dtype=torch.long)
+        for s, names in enumerate(self.pointing_names):
+            for j, name in enumerate(names):
+                out[s, j] = tokenizer.encode(name, max_tokens)
+        return out
+
 
 class FrameDataset(Dataset):
     """One item per frame (pretraining); `episodes` (bool per episode) limits the items to
@@ -317,6 +348,9 @@ class FrameDataset(Dataset):
         self.data = data
         self.horizon = horizon
         self.episode_tokens = data.tokens(tokenizer, max_tokens)
+        self.pointing_tokens = (
+            data.pointing_tokens(tokenizer, max_tokens) if data.pointing is not None else None
+        )
         self.phi = data.phi(t95)
         self.episode_stop = data.episode_start + data.lengths
         self.episodes = torch.ones(len(data.lengths), dtype=torch.bool) if episodes is None else episodes
@@ -346,6 +380,12 @@ class FrameDataset(Dataset):
             "future_index": future,
             "future_progress": (future - start).float() / (stop - start - 1).clamp_min(1).float(),
             **({"env_state": d.env_state} if d.env_state is not None else {}),
+            **({"grounding": d.grounding} if d.grounding is not None else {}),
+            **(
+                {"pointing": d.pointing, "pointing_tokens": self.pointing_tokens[d.task]}
+                if d.pointing is not None
+                else {}
+            ),
         }
 
     def __len__(self) -> int:

@@ -4,7 +4,12 @@ A diagnostic backbone (`pi0_privileged`, pamae.models.model_config.VARIANTS) see
 object poses beside the images, to measure how much of a scale's failure is perception. The
 state is re-read from each frame's stored sim state (as `pamae render` re-renders images), so
 collection and the reported methods are untouched. Output: one parquet per store with
-episode_index, frame_index and observation.environment_state (LeRobot's name for it), stamped
+episode_index, frame_index, observation.environment_state (LeRobot's name for it) and
+observation.grounding_target (`PamaeTask.grounding_target`: where the instruction's object is and
+where it goes, the label of the grounding auxiliary objective, pi0_grounded) and
+observation.pointing_target (`PamaeTask.pointing_targets`: the position of every thing the task's
+instructions can name, zero-padded to POINTING_MAX x 3, their names in the file's metadata; the
+labels of the pointing objective, pi0_pointing), stamped
 with the store's demos fingerprint like a label file, so a rendered copy of the store reads it,
 and with the sha256 of its values (pamae.common.table_digest), checked on read.
 """
@@ -12,15 +17,17 @@ and with the sha256 of its values (pamae.common.table_digest), checked on read.
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from pamae.common.atomic import atomic_file
-from pamae.common.features import ENV_STATE_DIM
+from pamae.common.features import ENV_STATE_DIM, GROUNDING_DIM, POINTING_MAX
 from pamae.common.settings import add_config_arguments, step_config
 from pamae.common.table_digest import read_verified, write_table
 from pamae.data.labels import DEMOS_KEY, FINGERPRINT_KEY, check_labels, demos_fingerprint
@@ -28,11 +35,16 @@ from pamae.data.store import read_store
 from pamae.data.store_write import add_store_step_arguments
 
 ENV_STATE_KEY = "observation.environment_state"
+GROUNDING_KEY = "observation.grounding_target"
+POINTING_KEY = "observation.pointing_target"
+POINTING_NAMES_KEY = b"pamae.pointing_names"  # JSON list: the names of POINTING_KEY's positions, in order
 STEP = "env-state"
 
 
-def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
-    """episode_index, frame_index and the (ENV_STATE_DIM,) object state of every frame."""
+def env_state_table(demos: Path, show_progress: bool = True) -> tuple[pd.DataFrame, list[str]]:
+    """episode_index, frame_index, the (ENV_STATE_DIM,) object state, the (GROUNDING_DIM,)
+    grounding target and the (POINTING_MAX * 3,) pointing targets of every frame, and the names of
+    the pointing targets."""
     import robosuite
 
     from pamae.data.render import restore_episode
@@ -42,6 +54,9 @@ def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
     env = robosuite.make(env_args["env_name"], **env_args["env_kwargs"], has_offscreen_renderer=False)
     frames = store.frames
     rows: list[np.ndarray] = []
+    targets: list[np.ndarray] = []
+    pointed: list[np.ndarray] = []
+    names: list[str] = []
     with tqdm(
         total=len(frames), desc=f"env-state {Path(demos).name}", unit="frame", disable=not show_progress
     ) as bar:
@@ -53,6 +68,10 @@ def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
                 env.sim.set_state_from_flattened(np.asarray(state))
                 env.sim.forward()
                 rows.append(env.environment_state())
+                targets.append(env.grounding_target())
+                named = env.pointing_targets()
+                names = list(named)
+                pointed.append(pointing_row(list(named.values())))
             bar.update(episode["dataset_to_index"] - episode["dataset_from_index"])
     env.close()
     return pd.DataFrame(
@@ -60,18 +79,33 @@ def env_state_table(demos: Path, show_progress: bool = True) -> pd.DataFrame:
             "episode_index": frames["episode_index"].to_numpy(),
             "frame_index": frames["frame_index"].to_numpy(),
             ENV_STATE_KEY: list(np.stack(rows)),
+            GROUNDING_KEY: list(np.stack(targets)),
+            POINTING_KEY: list(np.stack(pointed)),
         }
-    )
+    ), names
 
 
-def write_env_state(table: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False) -> None:
-    """Atomically, with the store's demos fingerprint (checked by `read_env_state`) and the
-    digest of its values (pamae.common.table_digest)."""
+def pointing_row(positions: list[np.ndarray]) -> np.ndarray:
+    """(POINTING_MAX * 3,) float32: the positions in order, zero-padded."""
+    if len(positions) > POINTING_MAX:
+        raise ValueError(f"{len(positions)} pointing targets exceed POINTING_MAX = {POINTING_MAX}")
+    row = np.zeros((POINTING_MAX, 3), dtype=np.float32)
+    if positions:
+        row[: len(positions)] = np.stack(positions)
+    return row.reshape(-1)
+
+
+def write_env_state(
+    table: pd.DataFrame, out: Path, demos: Path, overwrite: bool = False, pointing_names: list[str] = ()
+) -> None:
+    """Atomically, with the store's demos fingerprint (checked by `read_env_state`), the names of
+    the pointing targets and the digest of its values (pamae.common.table_digest)."""
     arrow = pa.Table.from_pandas(table, preserve_index=False)
     metadata = {
         **(arrow.schema.metadata or {}),
         FINGERPRINT_KEY: demos_fingerprint(demos).encode(),
         DEMOS_KEY: str(demos).encode(),
+        POINTING_NAMES_KEY: json.dumps(list(pointing_names)).encode(),
     }
     with atomic_file(Path(out), overwrite=overwrite) as tmp:
         write_table(arrow.replace_schema_metadata(metadata), tmp, STEP)
@@ -80,21 +114,42 @@ def write_env_state(table: pd.DataFrame, out: Path, demos: Path, overwrite: bool
 def read_env_state(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
     """(N, ENV_STATE_DIM) float32 aligned to `frames` of the store `demos` on (episode_index,
     frame_index); a file made from another store, or damaged, is refused."""
+    return _read_aligned(path, frames, demos, ENV_STATE_KEY, ENV_STATE_DIM, "ENV_STATE_DIM")
+
+
+def read_grounding_targets(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
+    """(N, GROUNDING_DIM) float32, aligned as `read_env_state`."""
+    return _read_aligned(path, frames, demos, GROUNDING_KEY, GROUNDING_DIM, "GROUNDING_DIM")
+
+
+def read_pointing(path: Path, frames: pd.DataFrame, demos: Path) -> tuple[list[str], np.ndarray]:
+    """The names of the pointing targets and their positions (N, POINTING_MAX, 3), aligned as
+    `read_env_state` (rows beyond the names are zeros)."""
+    values = _read_aligned(path, frames, demos, POINTING_KEY, POINTING_MAX * 3, "POINTING_MAX x 3")
+    names = json.loads((pq.read_schema(path).metadata or {}).get(POINTING_NAMES_KEY, b"[]"))
+    return names, values.reshape(len(values), POINTING_MAX, 3)
+
+
+def _read_aligned(
+    path: Path, frames: pd.DataFrame, demos: Path, column: str, width: int, width_name: str
+) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"environment-state file {path} does not exist; run `pamae env-state`")
     check_labels(path, demos)  # the same provenance stamp as a label file
-    table = read_verified(path, ["episode_index", "frame_index", ENV_STATE_KEY]).to_pandas()
+    if column not in pq.read_schema(path).names:
+        raise ValueError(f"{path} has no column {column!r}: an older `pamae env-state` wrote it; rerun it")
+    table = read_verified(path, ["episode_index", "frame_index", column]).to_pandas()
     merged = frames[["episode_index", "frame_index"]].merge(
         table, on=["episode_index", "frame_index"], how="left"
     )
-    missing = merged[ENV_STATE_KEY].isna()
+    missing = merged[column].isna()
     if missing.any():
-        raise ValueError(f"{path}: no environment state for {int(missing.sum())} frames of {demos}")
-    values = np.stack(merged[ENV_STATE_KEY].to_numpy()).astype(np.float32)
-    if values.shape[1] != ENV_STATE_DIM:
+        raise ValueError(f"{path}: no {column} for {int(missing.sum())} frames of {demos}")
+    values = np.stack(merged[column].to_numpy()).astype(np.float32)
+    if values.shape[1] != width:
         raise ValueError(
-            f"{path}: {values.shape[1]} numbers per frame, expected ENV_STATE_DIM = {ENV_STATE_DIM}"
+            f"{path}: {values.shape[1]} numbers of {column} per frame, expected {width_name} = {width}"
         )
     return values
 
@@ -108,6 +163,6 @@ def run(args: argparse.Namespace) -> None:
     step_config(args, {})  # validates the config
     if args.out.exists() and not args.overwrite:
         raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
-    table = env_state_table(args.demos)
-    write_env_state(table, args.out, args.demos, overwrite=args.overwrite)
+    table, names = env_state_table(args.demos)
+    write_env_state(table, args.out, args.demos, overwrite=args.overwrite, pointing_names=names)
     print(f"environment state of {len(table)} frames ({ENV_STATE_DIM} numbers each) -> {args.out}")

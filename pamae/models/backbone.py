@@ -6,7 +6,10 @@ a transformer encoder mixes. Output: context tokens h_t (B, L, d) with a validit
 pooled vector h_t^pool is their masked mean. pi0 keeps the state out of the prefix: it goes
 to the action expert as a continuous token (action_expert.py). A privileged diagnostic variant adds
 one last prefix token, a linear map of the simulator's object state (pamae.common.features.ENV_STATE_DIM
-numbers, `PamaeTask.environment_state`).
+numbers, `PamaeTask.environment_state`). A grounded variant (pi0_grounded) carries a
+`GroundingHead` that reads h_t and is trained to say where the instruction's object is: an
+auxiliary objective that shapes h_t, unused at inference; a pointing variant (pi0_pointing) a
+`PointingHead` that, given a thing's name, says where it is.
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pamae.models.layers import Block, RMSNorm
+from pamae.common.features import GROUNDING_DIM
+from pamae.models.layers import MLP, Attention, Block, RMSNorm
 from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM, ModelConfig, variant_of
 from pamae.models.normalize import discretize
 
@@ -41,6 +45,85 @@ class ImageEncoder(nn.Module):
         for conv in self.convs:
             x = F.gelu(conv(x))
         return self.proj(self.pool(x).flatten(2).transpose(1, 2))
+
+
+class GroundingHead(nn.Module):
+    """Where the instruction's object is and where it goes (GROUNDING_DIM numbers), read off h_t
+    by one learned query that attends over the context, as pointing is taught to a VLM. Its
+    outputs are standardized positions: the buffers hold the training frames' mean and std."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.query = nn.Parameter(torch.randn(1, 1, width) * 0.02)
+        self.attend = Attention(width, heads)
+        self.norm = RMSNorm(width)
+        self.out = MLP(width, width, GROUNDING_DIM)
+        self.register_buffer("target_mean", torch.zeros(GROUNDING_DIM))
+        self.register_buffer("target_std", torch.ones(GROUNDING_DIM))
+
+    def forward(self, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Standardized prediction (B, GROUNDING_DIM)."""
+        query = self.query.expand(context.shape[0], -1, -1)
+        return self.out(self.norm(self.attend(query, context, mask)[:, 0]))
+
+    def locate(self, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The prediction in metres (world frame)."""
+        return self(context, mask) * self.target_std + self.target_mean
+
+    def loss(self, context: torch.Tensor, mask: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Mean squared error in standardized units against the target in metres."""
+        return F.mse_loss(self(context, mask), (target - self.target_mean) / self.target_std)
+
+    @torch.no_grad()
+    def fit_standardization(self, targets: torch.Tensor, floor: float = 0.01) -> None:
+        """Mean and std per number of the training frames' targets (N, GROUNDING_DIM), the std
+        floored at 1 cm: a fixture's few-mm jitter is not worth a unit of loss."""
+        if targets.ndim != 2 or targets.shape[1] != GROUNDING_DIM or targets.shape[0] == 0:
+            raise ValueError(
+                f"grounding targets must be (N, {GROUNDING_DIM}), N > 0; got {tuple(targets.shape)}"
+            )
+        self.target_mean.copy_(targets.double().mean(0))
+        self.target_std.copy_(targets.double().std(0, correction=0).clamp_min(floor))
+
+
+class PointingHead(nn.Module):
+    """Where the thing called NAME is, read off h_t: one query per name (a learned vector plus the
+    mean word embedding of the name) attends over the context; an MLP reads its position.
+    Positions are standardized per axis by the training frames' mean and std (buffers)."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.query = nn.Parameter(torch.randn(1, 1, width) * 0.02)
+        self.attend = Attention(width, heads)
+        self.norm = RMSNorm(width)
+        self.out = MLP(width, width, 3)
+        self.register_buffer("target_mean", torch.zeros(3))
+        self.register_buffer("target_std", torch.ones(3))
+
+    def forward(self, context: torch.Tensor, mask: torch.Tensor, names: torch.Tensor) -> torch.Tensor:
+        """names (B, P, width): the names' embeddings; standardized positions (B, P, 3)."""
+        return self.out(self.norm(self.attend(self.query + names, context, mask)))
+
+    def loss(
+        self,
+        context: torch.Tensor,
+        mask: torch.Tensor,
+        names: torch.Tensor,
+        valid: torch.Tensor,
+        target: torch.Tensor,
+    ) -> torch.Tensor:
+        """Mean squared error over the valid (frame, name) pairs, in standardized units; target in metres."""
+        error = (self(context, mask, names) - (target - self.target_mean) / self.target_std).pow(2).mean(-1)
+        return (error * valid).sum() / valid.sum().clamp_min(1)
+
+    @torch.no_grad()
+    def fit_standardization(self, targets: torch.Tensor, valid: torch.Tensor, floor: float = 0.01) -> None:
+        """Per-axis mean and std (floored at 1 cm) of the valid positions (N, P, 3)."""
+        points = targets[valid.bool()].double()
+        if len(points) == 0:
+            raise ValueError("no pointing targets to fit: the stores name nothing to point at")
+        self.target_mean.copy_(points.mean(0))
+        self.target_std.copy_(points.std(0, correction=0).clamp_min(floor))
 
 
 def pool_context(context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -73,6 +156,17 @@ class Backbone(nn.Module):
         self.slot_embed = nn.Parameter(torch.randn(n_tokens, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.backbone_layers))
         self.norm = RMSNorm(d)
+        self.grounding_weight = design.grounding_weight
+        self.grounding = GroundingHead(d, cfg.heads) if design.grounding_weight > 0 else None
+        self.pointing_weight = design.pointing_weight
+        self.pointing = PointingHead(d, cfg.heads) if design.pointing_weight > 0 else None
+
+    def name_embeddings(self, names: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Word ids of P names per row (B, P, T) -> their mean word embeddings (B, P, d) and
+        which names are real (B, P): a name of padding ids only is none."""
+        words = (names != 0).to(self.slot_embed.dtype).unsqueeze(-1)
+        embedded = (self.word_embed(names) * words).sum(2) / words.sum(2).clamp_min(1.0)
+        return embedded, (names != 0).any(-1)
 
     @property
     def num_tokens(self) -> int:

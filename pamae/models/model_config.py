@@ -27,7 +27,13 @@ class Variant:
         (emb(tau) drives adaRMSNorm in every expert block: pi0.5);
     state_norm, action_norm: "zscore" or "quantile" (pamae.models.normalize);
     privileged: one more prefix token from the simulator's object state (a diagnostic of how
-        perception-bound a scale is; never a reported method).
+        perception-bound a scale is; never a reported method);
+    grounding_weight: > 0 adds the grounding auxiliary objective with this weight: a head on the
+        context locates what the instruction names (`PamaeTask.grounding_target`, from the
+        `pamae env-state` files), trained beside L_fm and unused at inference (a study);
+    pointing_weight: > 0 adds the pointing objective with this weight: a head given a thing's
+        name (its word embeddings) locates it in h_t, for every thing the task's instructions
+        can name (`PamaeTask.pointing_targets`), unused at inference (a study).
     """
 
     state_input: str
@@ -35,6 +41,13 @@ class Variant:
     state_norm: str
     action_norm: str
     privileged: bool = False
+    grounding_weight: float = 0.0
+    pointing_weight: float = 0.0
+
+    @property
+    def reads_env_state(self) -> bool:
+        """Whether training reads `pamae env-state` files (inference reads them only if privileged)."""
+        return self.privileged or self.grounding_weight > 0 or self.pointing_weight > 0
 
 
 VARIANTS: dict[str, Variant] = {
@@ -46,6 +59,13 @@ VARIANTS: dict[str, Variant] = {
     "pi05_fused_time": Variant("tokens", "fused", "quantile", "quantile"),
     # pi0 whose context also carries the simulator's object poses
     "pi0_privileged": Variant("expert", "fused", "zscore", "zscore", privileged=True),
+    # pi0 taught where the named object is by an auxiliary head (docs/protocol.md, "Teaching the binding")
+    "pi0_grounded": Variant("expert", "fused", "zscore", "zscore", grounding_weight=1.0),
+    # pi0 taught to point at each object and bin by name (the same study)
+    "pi0_pointing": Variant("expert", "fused", "zscore", "zscore", pointing_weight=1.0),
+    "pi0_grounded_pointing": Variant(
+        "expert", "fused", "zscore", "zscore", grounding_weight=1.0, pointing_weight=1.0
+    ),
 }
 BACKBONES = tuple(VARIANTS)
 REPORTED_BACKBONES = ("pi0", "pi05")  # the paper's two; the others are diagnostics

@@ -411,6 +411,20 @@ class PamaeTask(TaskCameras, StagedReward, ManipulationEnv):
         """Task facts beyond the objects' poses for the "object" observables (name -> reader)."""
         return {}
 
+    def grounding_target(self) -> np.ndarray:
+        """(GROUNDING_DIM,) float32: the world position of the object the instruction is about,
+        then of the place it goes; the label of the grounding auxiliary objective (a study:
+        docs/protocol.md, "Teaching the binding"). Here: the first object's position, twice;
+        a task whose instruction names one of several objects says which."""
+        pos = self.body_pos(self.objects[0].root_body)
+        return np.concatenate([pos, pos]).astype(np.float32)
+
+    def pointing_targets(self) -> dict[str, np.ndarray]:
+        """Name -> world position of each thing this task's instructions can name, in a fixed
+        order: the labels of the pointing objective (pi0_pointing, a study: docs/protocol.md,
+        "Teaching the binding"). None here; a task whose instruction picks among objects lists them."""
+        return {}
+
     def environment_state(self) -> np.ndarray:
         """The privileged object state, zero-padded to ENV_STATE_DIM (float32): what the "object"
         observables hold (each object's world position and xyzw quaternion, then the task's

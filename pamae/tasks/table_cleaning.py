@@ -233,6 +233,26 @@ class TableCleaning(PamaeTask):
             0.5 * released + 0.5 * (self.item_speed(item) < SUCCESS_MAX_SPEED) if placed else None,
         ]
 
+    def grounding_target(self) -> np.ndarray:
+        """The named object's position, then the named bin's."""
+        target_bin = self.bins[self._ep_meta["target_bin"]]
+        return np.concatenate(
+            [self.body_pos(self.target_item.root_body), self.body_pos(target_bin.root_body)]
+        ).astype(np.float32)
+
+    def pointing_targets(self) -> dict[str, np.ndarray]:
+        """Every object and bin by the words an instruction calls it."""
+        named = {
+            spec.label: self.body_pos(item.root_body) for spec, item in zip(OBJECTS, self.items, strict=True)
+        }
+        named.update(
+            {
+                label: self.body_pos(fixture.root_body)
+                for (label, _), fixture in zip(BINS, self.bins, strict=True)
+            }
+        )
+        return named
+
     def task_observations(self) -> dict:
         """Which object and which bin the instruction names, one-hot (the poses do not say)."""
         return {

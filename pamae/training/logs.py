@@ -34,10 +34,12 @@ class CsvLog:
 
 
 class LossLog(CsvLog):
-    """OUT/losses.csv: the total, each loss term and its weight, every log_every steps."""
+    """OUT/losses.csv: the total, each loss term and its weight, every log_every steps; `extra`
+    names a backbone's own terms (a grounded backbone's "ground"), logged after the others."""
 
-    def __init__(self, path: Path, resume_step: int):
-        super().__init__(path, ["step", "lr", "loss", *TERMS, *(f"w_{t}" for t in TERMS[1:])], resume_step)
+    def __init__(self, path: Path, resume_step: int, extra: tuple[str, ...] = ()):
+        columns = ["step", "lr", "loss", *TERMS, *(f"w_{t}" for t in TERMS[1:]), *extra]
+        super().__init__(path, columns, resume_step)
 
     def add(self, step: int, lr: float, loss: float, terms: dict, weights: dict) -> None:
         row = {"step": step, "lr": f"{lr:.6g}", "loss": f"{loss:.6g}"}

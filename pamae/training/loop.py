@@ -230,7 +230,9 @@ def train_run(
             "settings": settings,
         }
 
-    log = LossLog(work / "losses.csv", start) if world.main else None
+    backbone = setup.model.backbone
+    extra = (*(["ground"] if backbone.grounding else []), *(["point"] if backbone.pointing else []))
+    log = LossLog(work / "losses.csv", start, extra) if world.main else None
     val_log = ValidationLog(work / "validation.csv", start) if world.main else None
 
     def score():

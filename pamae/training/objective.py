@@ -28,6 +28,47 @@ def draw_noise(
     return noise, sample_tau(batch, generator)
 
 
+def grounding_term(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> torch.Tensor | None:
+    """L_ground of a grounded backbone (its head's error locating what the instruction names),
+    None for the others; a grounded backbone without the targets is refused."""
+    head = model.backbone.grounding
+    if head is None:
+        return None
+    if "grounding" not in batch:
+        raise ValueError(
+            f"backbone {model.method.backbone!r} learns to locate the named object: give --env-state files "
+            "written by `pamae env-state` with the observation.grounding_target column"
+        )
+    return head.loss(context, mask, batch["grounding"])
+
+
+def pointing_term(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> torch.Tensor | None:
+    """L_point of a pointing backbone (its head's error locating each named thing), None for the
+    others; a pointing backbone without the targets is refused."""
+    head = model.backbone.pointing
+    if head is None:
+        return None
+    if "pointing" not in batch:
+        raise ValueError(
+            f"backbone {model.method.backbone!r} learns to point at named things: give --env-state files "
+            "written by `pamae env-state` with the observation.pointing_target column"
+        )
+    names, valid = model.backbone.name_embeddings(batch["pointing_tokens"])
+    return head.loss(context, mask, names, valid.to(context.dtype), batch["pointing"])
+
+
+def auxiliary_terms(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> dict:
+    """The backbone's own auxiliary terms (grounding, pointing) with their weights: {name: (loss, weight)}."""
+    terms = {}
+    ground = grounding_term(model, context, mask, batch)
+    if ground is not None:
+        terms["ground"] = (ground, model.backbone.grounding_weight)
+    point = pointing_term(model, context, mask, batch)
+    if point is not None:
+        terms["point"] = (point, model.backbone.pointing_weight)
+    return terms
+
+
 def pretrain_loss(
     model: VLA, batch: dict, normalizer: Normalizer, noise: torch.Tensor, tau: torch.Tensor
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -39,7 +80,11 @@ def pretrain_loss(
     cond = model.condition(context, mask, state, batch["phi"])
     out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
-    return fm, {"fm": fm}
+    total, terms = fm, {"fm": fm}
+    for name, (loss, weight) in auxiliary_terms(model, context, mask, batch).items():
+        terms[name] = loss
+        total = total + weight * loss
+    return total, terms
 
 
 def finetune_loss(
@@ -71,4 +116,7 @@ def finetune_loss(
     for key, weight in weights.items():
         if weight != 0.0:
             total = total + weight * terms[key]
+    for name, (loss, aux_weight) in auxiliary_terms(model, context, mask, frames).items():
+        terms[name] = loss
+        total = total + aux_weight * loss
     return total, terms

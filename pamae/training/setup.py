@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from pamae.common.features import POINTING_MAX
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, source_fingerprint
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import CheckpointError, check_finished
@@ -34,14 +35,15 @@ from pamae.training.validation import ValidationSet
 
 
 def env_state_files(args: argparse.Namespace, method: MethodConfig) -> list[Path] | None:
-    """--env-state files for a privileged backbone (one per --demos store), else None."""
-    if not variant_of(method.backbone).privileged:
+    """--env-state files for a backbone that reads them (privileged, grounded; one per --demos
+    store), else None."""
+    if not variant_of(method.backbone).reads_env_state:
         return None
     files = getattr(args, "env_state", None)
     if not files or len(files) != len(args.demos):
         raise ValueError(
-            f"backbone {method.backbone!r} reads the object state: give --env-state, one `pamae env-state` "
-            f"file per --demos store ({len(args.demos)})"
+            f"backbone {method.backbone!r} reads the object state or grounding targets: give --env-state, "
+            f"one `pamae env-state` file per --demos store ({len(args.demos)})"
         )
     return list(files)
 
@@ -113,7 +115,25 @@ def setup_pretrain(
         data.action[train_frames].numpy(),
         action_mode=design.action_norm,
     )
-    model = VLA(method, cfg, len(tokenizer)).to(device)
+    model = VLA(method, cfg, len(tokenizer))
+    if model.backbone.grounding is not None:
+        if data.grounding is None:
+            raise ValueError(
+                f"backbone {method.backbone!r} learns to locate the named object: its --env-state files "
+                "lack observation.grounding_target; rerun `pamae env-state`"
+            )
+        model.backbone.grounding.fit_standardization(data.grounding[train_frames])
+    if model.backbone.pointing is not None:
+        if data.pointing is None:
+            raise ValueError(
+                f"backbone {method.backbone!r} learns to point at named things: its --env-state files "
+                "lack observation.pointing_target; rerun `pamae env-state`"
+            )
+        named = torch.tensor([[j < len(n) for j in range(POINTING_MAX)] for n in data.pointing_names])
+        model.backbone.pointing.fit_standardization(
+            data.pointing[train_frames], named[data.task[train_frames]]
+        )
+    model.to(device)
     t95 = data.t95(~held)
     dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))

@@ -39,8 +39,8 @@ rule pretrain:
     output:
         directory(f"{RESULTS}/pretrain/{{backbone}}"),
     wildcard_constraints:
-        # every variant but the privileged, which also reads `pamae env-state` files (docs/diagnostics.md)
-        backbone="|".join(name for name, design in VARIANTS.items() if not design.privileged),
+        # every variant but those that read `pamae env-state` files (privileged: docs/diagnostics.md; grounded: a study)
+        backbone="|".join(name for name, design in VARIANTS.items() if not design.reads_env_state),
     params:
         config=RESOLVED_CONFIG,
         scale=SCALE,

@@ -1,0 +1,24 @@
+"""The grounding study's paired comparisons (docs/protocol.md, "Teaching the binding"), from the
+episode tables kept in docs/studies/tc_grounding/ (as tc_compare.py does for the lever study).
+
+    python docs/studies/tc_grounding_compare.py
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from tc_compare import compare  # noqa: E402
+
+TABLES = Path(__file__).parent / "tc_grounding"
+PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
+    ("grounded_e8", "base_e8"), ("grounded_e2", "base_e2"), ("base_e2", "base_e8"),
+    ("grounded_e2", "grounded_e8"),
+    ("pointing_e8", "base_e8"), ("pointing_e2", "base_e2"), ("grounded240_e8", "grounded_e8"),
+    ("grounded240_e2", "grounded_e2"),
+]  # fmt: skip
+
+if __name__ == "__main__":
+    present = [(a, r) for a, r in PAIRS if all((TABLES / f"eval_{n}.parquet").exists() for n in (a, r))]
+    compare(present, TABLES)
