@@ -236,7 +236,6 @@ diagnostics:
     # pi0 with the grounding auxiliary objective (a study, docs/protocol.md "Teaching the binding")
     pi0_grounded: {backbone: pi0_grounded, kind: dense}
     pi0_pointing: {backbone: pi0_pointing, kind: dense}
-    pi0_grounded_pointing: {backbone: pi0_grounded_pointing, kind: dense}
   # pretraining steps of every backbone of `snakemake pi05_study` (fine-tuning as the scale says)
   pi05_pretrain_steps: 6000
 

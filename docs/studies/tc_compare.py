@@ -23,7 +23,11 @@ PAIRS = [  # (arm, reference)
 
 
 def table(name: str, tables: Path = TABLES) -> pd.DataFrame:
-    return pd.read_parquet(tables / f"eval_{name}.parquet").set_index("trial").sort_index()
+    """An arm's episodes by trial; "a+b" pools arms (e.g. two training seeds) as (part, trial) pairs."""
+    parts = [
+        pd.read_parquet(tables / f"eval_{n}.parquet").set_index("trial").sort_index() for n in name.split("+")
+    ]
+    return pd.concat(parts, keys=range(len(parts)))
 
 
 def compare(pairs: list[tuple[str, str]], tables: Path = TABLES) -> None:

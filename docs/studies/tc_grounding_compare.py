@@ -16,9 +16,16 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
     ("grounded_e8", "base_e8"), ("grounded_e2", "base_e2"), ("base_e2", "base_e8"),
     ("grounded_e2", "grounded_e8"),
     ("pointing_e8", "base_e8"), ("pointing_e2", "base_e2"), ("grounded240_e8", "grounded_e8"),
-    ("grounded240_e2", "grounded_e2"),
+    ("grounded240_e2", "grounded_e2"), ("grounded_s1_e8", "base_s1_e8"), ("grounded_s1_e2", "base_s1_e2"),
+    # both training seeds pooled: 100 pairs
+    ("grounded_e8+grounded_s1_e8", "base_e8+base_s1_e8"),
+    ("grounded_e2+grounded_s1_e2", "base_e2+base_s1_e2"),
 ]  # fmt: skip
 
 if __name__ == "__main__":
-    present = [(a, r) for a, r in PAIRS if all((TABLES / f"eval_{n}.parquet").exists() for n in (a, r))]
+    present = [
+        (a, r)
+        for a, r in PAIRS
+        if all((TABLES / f"eval_{n}.parquet").exists() for n in f"{a}+{r}".split("+"))
+    ]
     compare(present, TABLES)

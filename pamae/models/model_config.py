@@ -63,9 +63,6 @@ VARIANTS: dict[str, Variant] = {
     "pi0_grounded": Variant("expert", "fused", "zscore", "zscore", grounding_weight=1.0),
     # pi0 taught to point at each object and bin by name (the same study)
     "pi0_pointing": Variant("expert", "fused", "zscore", "zscore", pointing_weight=1.0),
-    "pi0_grounded_pointing": Variant(
-        "expert", "fused", "zscore", "zscore", grounding_weight=1.0, pointing_weight=1.0
-    ),
 }
 BACKBONES = tuple(VARIANTS)
 REPORTED_BACKBONES = ("pi0", "pi05")  # the paper's two; the others are diagnostics

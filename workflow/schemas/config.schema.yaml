@@ -142,7 +142,7 @@ $defs:
     properties:
       backbone:
         enum: [pi0, pi05, pi05_zscore_actions, pi05_state_expert, pi05_fused_time, pi0_privileged,
-               pi0_grounded, pi0_pointing, pi0_grounded_pointing]
+               pi0_grounded, pi0_pointing]
         description: pi0 / pi05; the others are diagnostic variants (model_config.VARIANTS)
       kind: {enum: [dense, labeled, pamae, progress, control]}
       of: {type: string, description: "control: the trained method whose checkpoint it evaluates"}
