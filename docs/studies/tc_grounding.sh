@@ -108,3 +108,17 @@ for n in grounded pointing base; do
   [ -f trace_${n}_e2.txt ] || /work/main/.venv/bin/python /work/main/docs/studies/tc_target_trace.py run_$n/model.pt 2 50 > trace_${n}_e2.txt 2>trace_${n}_e2.err
 done
 echo trace done
+
+# ---- run4.sh
+# round 4: training seed 1 of pointing (60 demos), against round 3's base seed 1
+set -euo pipefail
+cd /work/gstudy
+P=/work/main/.venv/bin
+[ -f run_pointing_s1/model.pt ] || $P/pamae train --stage pretrain --method pi0_pointing --seed 1 --config cfg.yaml --scale cpu \
+    --holdout-episodes 6 --out run_pointing_s1 --threads 1 --demos rendered --env-state envstate.parquet > train_pointing_s1.log 2>&1
+for e in 2 8; do
+  [ -f eval_pointing_s1_e$e.parquet ] || $P/pamae eval --config cfg.yaml --scale cpu --policy run_pointing_s1/model.pt --method pi0_pointing \
+      --task table_cleaning --seed 0 --trials 50 --execute $e --out eval_pointing_s1_e$e.parquet \
+      --routing-out eval_pointing_s1_e$e.routing.parquet > eval_pointing_s1_e$e.log 2>&1
+done
+echo round4 done $(date)

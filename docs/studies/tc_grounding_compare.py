@@ -20,6 +20,9 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
     # both training seeds pooled: 100 pairs
     ("grounded_e8+grounded_s1_e8", "base_e8+base_s1_e8"),
     ("grounded_e2+grounded_s1_e2", "base_e2+base_s1_e2"),
+    ("pointing_s1_e8", "base_s1_e8"), ("pointing_s1_e2", "base_s1_e2"),
+    ("pointing_e8+pointing_s1_e8", "base_e8+base_s1_e8"),
+    ("pointing_e2+pointing_s1_e2", "base_e2+base_s1_e2"),
 ]  # fmt: skip
 
 if __name__ == "__main__":
