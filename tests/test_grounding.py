@@ -136,6 +136,10 @@ def test_grounded_pretrain_finetune_and_inference_without_the_object_state(tmp_p
     config_ft = tiny_config(tmp_path / "config_ft.yaml")
     with pytest.raises(ValueError, match="--env-state"):
         run_train(config_ft, "finetune", "pi0_grounded", tmp_path / "ft_no_env", demos, labels, init)
+    tune = ("finetune", "pi0_grounded", tmp_path / "ft", demos, labels, init, "--env-state", *env)
+    run_train(config_ft, *tune)
+    tuned = pd.read_csv(tmp_path / "ft" / "losses.csv")
+    assert (tuned["ground"] > 0).all()  # fine-tuning keeps the objective (the backbone trains)
     policy = load_policy(init)
     assert not policy.needs_env_state  # inference reads only what pi0 reads
     rng = np.random.default_rng(0)
