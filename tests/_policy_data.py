@@ -41,6 +41,18 @@ def png(array: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def random_observation(image_size: int = 32, seed: int = 0) -> dict:
+    """A policy observation of random images and state (what `Policy.predict_chunk` takes)."""
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 255, (2, image_size, image_size, 3), dtype=np.uint8)
+    return {
+        "agentview": images[0],
+        "wrist": images[1],
+        "state": rng.normal(size=STATE_DIM),
+        "instruction": "x",
+    }
+
+
 def make_store(
     root: Path, task_index: int, episodes: int = 3, lengths=(9, 14), image_size: int = 32, seed: int = 0
 ) -> tuple[Path, Path]:

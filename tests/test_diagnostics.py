@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 import torch
 import yaml
-from _policy_data import TINY_MODEL, make_stores, run_train, tiny_config
+from _policy_data import TINY_MODEL, make_stores, random_observation, run_train, tiny_config
 
 from pamae.common.config import SCHEMA_FILE
 from pamae.data.env_state import ENV_STATE_KEY, read_env_state, write_env_state
@@ -120,14 +120,7 @@ def test_privileged_pretrain_finetune_and_inference(tmp_path):
     assert ckpt["method"]["backbone"] == "pi0_privileged" and ckpt["method"]["kind"] == "pamae"
     policy = load_policy(tmp_path / "ft" / "model.pt")
     assert policy.needs_env_state
-    rng = np.random.default_rng(0)
-    images = rng.integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
-    obs = {
-        "agentview": images[0],
-        "wrist": images[1],
-        "state": rng.normal(size=STATE_DIM),
-        "instruction": "x",
-    }
+    obs = random_observation()
     obs["environment_state"] = np.zeros(ENV_STATE_DIM, dtype=np.float32)
     policy.reset(1)
     actions, routing = policy.predict_chunk(obs, {"t": 0})

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _policy_data import TINY_MODEL, make_stores, run_train, tiny_config
+from _policy_data import TINY_MODEL, make_stores, random_observation, run_train, tiny_config
 
 from pamae.common.features import GROUNDING_DIM, POINTING_MAX
 from pamae.data.dataset import DemoData
@@ -142,14 +142,7 @@ def test_grounded_pretrain_finetune_and_inference_without_the_object_state(tmp_p
     assert (tuned["ground"] > 0).all()  # fine-tuning keeps the objective (the backbone trains)
     policy = load_policy(init)
     assert not policy.needs_env_state  # inference reads only what pi0 reads
-    rng = np.random.default_rng(0)
-    images = rng.integers(0, 255, (2, 32, 32, 3), dtype=np.uint8)
-    obs = {
-        "agentview": images[0],
-        "wrist": images[1],
-        "state": rng.normal(size=STATE_DIM),
-        "instruction": "x",
-    }
+    obs = random_observation()
     policy.reset(1)
     actions, routing = policy.predict_chunk(obs, {"t": 0})
     assert actions.shape == (policy.horizon, 7) and routing is None
