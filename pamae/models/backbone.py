@@ -74,6 +74,12 @@ class GroundingHead(nn.Module):
         """Mean squared error in standardized units against the target in metres."""
         return F.mse_loss(self(context, mask), (target - self.target_mean) / self.target_std)
 
+    def batch_loss(
+        self, backbone: nn.Module, context: torch.Tensor, mask: torch.Tensor, batch: dict
+    ) -> torch.Tensor:
+        """`loss` against the batch's "grounding" targets (the training objective's call)."""
+        return self.loss(context, mask, batch["grounding"])
+
     @torch.no_grad()
     def fit_standardization(self, targets: torch.Tensor, floor: float = 0.01) -> None:
         """Mean and std per number of the training frames' targets (N, GROUNDING_DIM), the std
@@ -115,6 +121,13 @@ class PointingHead(nn.Module):
         """Mean squared error over the valid (frame, name) pairs, in standardized units; target in metres."""
         error = (self(context, mask, names) - (target - self.target_mean) / self.target_std).pow(2).mean(-1)
         return (error * valid).sum() / valid.sum().clamp_min(1)
+
+    def batch_loss(
+        self, backbone: nn.Module, context: torch.Tensor, mask: torch.Tensor, batch: dict
+    ) -> torch.Tensor:
+        """`loss` against the batch's "pointing" targets, the names embedded by `backbone`."""
+        names, valid = backbone.name_embeddings(batch["pointing_tokens"])
+        return self.loss(context, mask, names, valid.to(context.dtype), batch["pointing"])
 
     @torch.no_grad()
     def fit_standardization(self, targets: torch.Tensor, valid: torch.Tensor, floor: float = 0.01) -> None:

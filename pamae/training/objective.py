@@ -28,44 +28,29 @@ def draw_noise(
     return noise, sample_tau(batch, generator)
 
 
-def grounding_term(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> torch.Tensor | None:
-    """L_ground of a grounded backbone (its head's error locating what the instruction names),
-    None for the others; a grounded backbone without the targets is refused."""
-    head = model.backbone.grounding
-    if head is None:
-        return None
-    if "grounding" not in batch:
-        raise ValueError(
-            f"backbone {model.method.backbone!r} learns to locate the named object: give --env-state files "
-            "written by `pamae env-state` with the observation.grounding_target column"
-        )
-    return head.loss(context, mask, batch["grounding"])
-
-
-def pointing_term(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> torch.Tensor | None:
-    """L_point of a pointing backbone (its head's error locating each named thing), None for the
-    others; a pointing backbone without the targets is refused."""
-    head = model.backbone.pointing
-    if head is None:
-        return None
-    if "pointing" not in batch:
-        raise ValueError(
-            f"backbone {model.method.backbone!r} learns to point at named things: give --env-state files "
-            "written by `pamae env-state` with the observation.pointing_target column"
-        )
-    names, valid = model.backbone.name_embeddings(batch["pointing_tokens"])
-    return head.loss(context, mask, names, valid.to(context.dtype), batch["pointing"])
+# the backbone's auxiliary heads (study variants): the logged term, the backbone's attribute (also
+# the batch key of its targets), what it is taught
+AUXILIARY_HEADS = (
+    ("ground", "grounding", "to locate the named object"),
+    ("point", "pointing", "to point at named things"),
+)
 
 
 def auxiliary_terms(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> dict:
-    """The backbone's own auxiliary terms (grounding, pointing) with their weights: {name: (loss, weight)}."""
-    terms = {}
-    ground = grounding_term(model, context, mask, batch)
-    if ground is not None:
-        terms["ground"] = (ground, model.backbone.grounding_weight)
-    point = pointing_term(model, context, mask, batch)
-    if point is not None:
-        terms["point"] = (point, model.backbone.pointing_weight)
+    """The backbone's auxiliary terms with their weights, {term: (loss, weight)}: L_ground of a
+    grounded backbone, L_point of a pointing one, none for the others; a backbone without its
+    targets in the batch is refused."""
+    backbone, terms = model.backbone, {}
+    for term, name, taught in AUXILIARY_HEADS:
+        head = getattr(backbone, name)
+        if head is None:
+            continue
+        if name not in batch:
+            raise ValueError(
+                f"backbone {model.method.backbone!r} is taught {taught}: give --env-state files written "
+                f"by `pamae env-state` with the observation.{name}_target column"
+            )
+        terms[term] = (head.batch_loss(backbone, context, mask, batch), getattr(backbone, f"{name}_weight"))
     return terms
 
 
