@@ -679,8 +679,9 @@ try:  # before "started" is written: the interrupt may come at once after it
     open(sys.argv[1] + ".tmp", "w").write(f"{os.getpid()} {watched}")
     os.replace(sys.argv[1] + ".tmp", sys.argv[1])
     time.sleep(60)
-except KeyboardInterrupt:
-    open(sys.argv[2], "w").write("interrupted")
+except KeyboardInterrupt:  # written whole, then renamed: the test may read it the moment it exists
+    open(sys.argv[2] + ".tmp", "w").write("interrupted")
+    os.replace(sys.argv[2] + ".tmp", sys.argv[2])
 """
 FAKE_SNAKEMAKE = """
 import signal, subprocess, sys, time
