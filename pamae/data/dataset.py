@@ -36,13 +36,7 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from pamae.common.features import POINTING_MAX, episode_phi, length_t95
-from pamae.data.env_state import (
-    GROUNDING_KEY,
-    POINTING_KEY,
-    read_env_state,
-    read_grounding_targets,
-    read_pointing,
-)
+from pamae.data.env_state import read_env_state_file
 from pamae.data.labels import check_labels, read_label_table
 from pamae.data.store import (
     DATA_FILE,
@@ -216,14 +210,13 @@ class DemoData:
                 else np.full(len(frames), -1)
             )
             if env_state_files is not None:
-                env_states.append(read_env_state(env_state_files[k], frames, Path(root)))
-                columns = pq.read_schema(env_state_files[k]).names
-                if GROUNDING_KEY in columns:
-                    targets.append(read_grounding_targets(env_state_files[k], frames, Path(root)))
-                if POINTING_KEY in columns:
-                    names, positions = read_pointing(env_state_files[k], frames, Path(root))
-                    self.pointing_names.append(names)
-                    pointed.append(positions)
+                read = read_env_state_file(env_state_files[k], frames, Path(root))
+                env_states.append(read.env_state)
+                if read.grounding is not None:
+                    targets.append(read.grounding)
+                if read.pointing is not None:
+                    self.pointing_names.append(read.pointing_names)
+                    pointed.append(read.pointing)
             self.sources.append(
                 DemoSource(
                     str(root),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,6 @@ def env_state_table(demos: Path, show_progress: bool = True) -> tuple[pd.DataFra
     rows: list[np.ndarray] = []
     targets: list[np.ndarray] = []
     pointed: list[np.ndarray] = []
-    names: list[str] = []
     with tqdm(
         total=len(frames), desc=f"env-state {Path(demos).name}", unit="frame", disable=not show_progress
     ) as bar:
@@ -69,10 +69,9 @@ def env_state_table(demos: Path, show_progress: bool = True) -> tuple[pd.DataFra
                 env.sim.forward()
                 rows.append(env.environment_state())
                 targets.append(env.grounding_target())
-                named = env.pointing_targets()
-                names = list(named)
-                pointed.append(pointing_row(list(named.values())))
+                pointed.append(pointing_row(list(env.pointing_targets().values())))
             bar.update(episode["dataset_to_index"] - episode["dataset_from_index"])
+    names = list(env.pointing_targets())  # the same names in every frame
     env.close()
     return pd.DataFrame(
         {
@@ -111,47 +110,82 @@ def write_env_state(
         write_table(arrow.replace_schema_metadata(metadata), tmp, STEP)
 
 
-def read_env_state(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
-    """(N, ENV_STATE_DIM) float32 aligned to `frames` of the store `demos` on (episode_index,
-    frame_index); a file made from another store, or damaged, is refused."""
-    return _read_aligned(path, frames, demos, ENV_STATE_KEY, ENV_STATE_DIM, "ENV_STATE_DIM")
+# each column's numbers per frame, with the name of the constant that sets it
+WIDTHS = {
+    ENV_STATE_KEY: (ENV_STATE_DIM, "ENV_STATE_DIM"),
+    GROUNDING_KEY: (GROUNDING_DIM, "GROUNDING_DIM"),
+    POINTING_KEY: (POINTING_MAX * 3, "POINTING_MAX x 3"),
+}
 
 
-def read_grounding_targets(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
-    """(N, GROUNDING_DIM) float32, aligned as `read_env_state`."""
-    return _read_aligned(path, frames, demos, GROUNDING_KEY, GROUNDING_DIM, "GROUNDING_DIM")
+@dataclass
+class EnvStateFile:
+    """An env-state file's columns aligned to a store's frames; the target columns are None in a
+    file written before they existed."""
+
+    env_state: np.ndarray  # (N, ENV_STATE_DIM)
+    grounding: np.ndarray | None  # (N, GROUNDING_DIM)
+    pointing: np.ndarray | None  # (N, POINTING_MAX, 3), zeros beyond the names
+    pointing_names: list[str]
+
+    def column(self, key: str, path: Path) -> np.ndarray:
+        """A target column, refused by name where the file has none."""
+        values = {GROUNDING_KEY: self.grounding, POINTING_KEY: self.pointing}[key]
+        if values is None:
+            raise ValueError(f"{path} has no column {key!r}: an older `pamae env-state` wrote it; rerun it")
+        return values
 
 
-def read_pointing(path: Path, frames: pd.DataFrame, demos: Path) -> tuple[list[str], np.ndarray]:
-    """The names of the pointing targets and their positions (N, POINTING_MAX, 3), aligned as
-    `read_env_state` (rows beyond the names are zeros)."""
-    values = _read_aligned(path, frames, demos, POINTING_KEY, POINTING_MAX * 3, "POINTING_MAX x 3")
-    names = json.loads((pq.read_schema(path).metadata or {}).get(POINTING_NAMES_KEY, b"[]"))
-    return names, values.reshape(len(values), POINTING_MAX, 3)
-
-
-def _read_aligned(
-    path: Path, frames: pd.DataFrame, demos: Path, column: str, width: int, width_name: str
-) -> np.ndarray:
+def read_env_state_file(path: Path, frames: pd.DataFrame, demos: Path) -> EnvStateFile:
+    """Every column of the file, read and verified once, aligned to `frames` of the store `demos`
+    on (episode_index, frame_index); a file made from another store, or damaged, is refused."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"environment-state file {path} does not exist; run `pamae env-state`")
     check_labels(path, demos)  # the same provenance stamp as a label file
-    if column not in pq.read_schema(path).names:
-        raise ValueError(f"{path} has no column {column!r}: an older `pamae env-state` wrote it; rerun it")
-    table = read_verified(path, ["episode_index", "frame_index", column]).to_pandas()
+    schema = pq.read_schema(path)
+    present = [key for key in WIDTHS if key in schema.names]
+    if ENV_STATE_KEY not in present:
+        raise ValueError(f"{path} has no column {ENV_STATE_KEY!r}; rerun `pamae env-state`")
+    table = read_verified(path, ["episode_index", "frame_index", *present]).to_pandas()
     merged = frames[["episode_index", "frame_index"]].merge(
         table, on=["episode_index", "frame_index"], how="left"
     )
-    missing = merged[column].isna()
-    if missing.any():
-        raise ValueError(f"{path}: no {column} for {int(missing.sum())} frames of {demos}")
-    values = np.stack(merged[column].to_numpy()).astype(np.float32)
-    if values.shape[1] != width:
-        raise ValueError(
-            f"{path}: {values.shape[1]} numbers of {column} per frame, expected {width_name} = {width}"
-        )
-    return values
+    values = {}
+    for key in present:
+        missing = merged[key].isna()
+        if missing.any():
+            raise ValueError(f"{path}: no {key} for {int(missing.sum())} frames of {demos}")
+        values[key] = np.stack(merged[key].to_numpy()).astype(np.float32)
+        width, width_name = WIDTHS[key]
+        if values[key].shape[1] != width:
+            raise ValueError(
+                f"{path}: {values[key].shape[1]} numbers of {key} per frame, expected {width_name} = {width}"
+            )
+    pointing = values.get(POINTING_KEY)
+    return EnvStateFile(
+        values[ENV_STATE_KEY],
+        values.get(GROUNDING_KEY),
+        None if pointing is None else pointing.reshape(len(pointing), POINTING_MAX, 3),
+        json.loads((schema.metadata or {}).get(POINTING_NAMES_KEY, b"[]")),
+    )
+
+
+def read_env_state(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
+    """(N, ENV_STATE_DIM) float32, aligned as `read_env_state_file`."""
+    return read_env_state_file(path, frames, demos).env_state
+
+
+def read_grounding_targets(path: Path, frames: pd.DataFrame, demos: Path) -> np.ndarray:
+    """(N, GROUNDING_DIM) float32, aligned as `read_env_state_file`."""
+    return read_env_state_file(path, frames, demos).column(GROUNDING_KEY, path)
+
+
+def read_pointing(path: Path, frames: pd.DataFrame, demos: Path) -> tuple[list[str], np.ndarray]:
+    """The names of the pointing targets and their positions (N, POINTING_MAX, 3), aligned as
+    `read_env_state_file` (rows beyond the names are zeros)."""
+    read = read_env_state_file(path, frames, demos)
+    return read.pointing_names, read.column(POINTING_KEY, path)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -47,24 +47,46 @@ class ImageEncoder(nn.Module):
         return self.proj(self.pool(x).flatten(2).transpose(1, 2))
 
 
-class GroundingHead(nn.Module):
-    """Where the instruction's object is and where it goes (GROUNDING_DIM numbers), read off h_t
-    by one learned query that attends over the context, as pointing is taught to a VLM. Its
-    outputs are standardized positions: the buffers hold the training frames' mean and std."""
+class LocatingHead(nn.Module):
+    """What the grounding and pointing heads share: a learned query attends over h_t and an MLP
+    reads `dim` numbers of position from it, in standardized units; the buffers hold the training
+    targets' mean and std, the std floored at 1 cm (a fixture's few-mm jitter is not worth a unit
+    of loss)."""
 
-    def __init__(self, width: int, heads: int):
+    def __init__(self, width: int, heads: int, dim: int):
         super().__init__()
         self.query = nn.Parameter(torch.randn(1, 1, width) * 0.02)
         self.attend = Attention(width, heads)
         self.norm = RMSNorm(width)
-        self.out = MLP(width, width, GROUNDING_DIM)
-        self.register_buffer("target_mean", torch.zeros(GROUNDING_DIM))
-        self.register_buffer("target_std", torch.ones(GROUNDING_DIM))
+        self.out = MLP(width, width, dim)
+        self.register_buffer("target_mean", torch.zeros(dim))
+        self.register_buffer("target_std", torch.ones(dim))
+
+    def read(self, queries: torch.Tensor, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Standardized positions (B, Q, dim) for queries (B or 1, Q, width) over the context."""
+        return self.out(self.norm(self.attend(queries, context, mask)))
+
+    def standardized(self, target: torch.Tensor) -> torch.Tensor:
+        return (target - self.target_mean) / self.target_std
+
+    @torch.no_grad()
+    def fit_points(self, points: torch.Tensor, floor: float = 0.01) -> None:
+        """Mean and floored std per column of the training targets (M, dim)."""
+        points = points.double()
+        self.target_mean.copy_(points.mean(0))
+        self.target_std.copy_(points.std(0, correction=0).clamp_min(floor))
+
+
+class GroundingHead(LocatingHead):
+    """Where the instruction's object is and where it goes (GROUNDING_DIM numbers), read off h_t
+    by one learned query, as pointing is taught to a VLM."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__(width, heads, GROUNDING_DIM)
 
     def forward(self, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Standardized prediction (B, GROUNDING_DIM)."""
-        query = self.query.expand(context.shape[0], -1, -1)
-        return self.out(self.norm(self.attend(query, context, mask)[:, 0]))
+        return self.read(self.query.expand(context.shape[0], -1, -1), context, mask)[:, 0]
 
     def locate(self, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """The prediction in metres (world frame)."""
@@ -72,7 +94,7 @@ class GroundingHead(nn.Module):
 
     def loss(self, context: torch.Tensor, mask: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Mean squared error in standardized units against the target in metres."""
-        return F.mse_loss(self(context, mask), (target - self.target_mean) / self.target_std)
+        return F.mse_loss(self(context, mask), self.standardized(target))
 
     def batch_loss(
         self, backbone: nn.Module, context: torch.Tensor, mask: torch.Tensor, batch: dict
@@ -80,35 +102,25 @@ class GroundingHead(nn.Module):
         """`loss` against the batch's "grounding" targets (the training objective's call)."""
         return self.loss(context, mask, batch["grounding"])
 
-    @torch.no_grad()
-    def fit_standardization(self, targets: torch.Tensor, floor: float = 0.01) -> None:
-        """Mean and std per number of the training frames' targets (N, GROUNDING_DIM), the std
-        floored at 1 cm: a fixture's few-mm jitter is not worth a unit of loss."""
+    def fit_standardization(self, targets: torch.Tensor) -> None:
+        """From the training frames' targets (N, GROUNDING_DIM)."""
         if targets.ndim != 2 or targets.shape[1] != GROUNDING_DIM or targets.shape[0] == 0:
             raise ValueError(
                 f"grounding targets must be (N, {GROUNDING_DIM}), N > 0; got {tuple(targets.shape)}"
             )
-        self.target_mean.copy_(targets.double().mean(0))
-        self.target_std.copy_(targets.double().std(0, correction=0).clamp_min(floor))
+        self.fit_points(targets)
 
 
-class PointingHead(nn.Module):
-    """Where the thing called NAME is, read off h_t: one query per name (a learned vector plus the
-    mean word embedding of the name) attends over the context; an MLP reads its position.
-    Positions are standardized per axis by the training frames' mean and std (buffers)."""
+class PointingHead(LocatingHead):
+    """Where the thing called NAME is, read off h_t: one query per name (the learned vector plus
+    the mean word embedding of the name); positions standardized per axis."""
 
     def __init__(self, width: int, heads: int):
-        super().__init__()
-        self.query = nn.Parameter(torch.randn(1, 1, width) * 0.02)
-        self.attend = Attention(width, heads)
-        self.norm = RMSNorm(width)
-        self.out = MLP(width, width, 3)
-        self.register_buffer("target_mean", torch.zeros(3))
-        self.register_buffer("target_std", torch.ones(3))
+        super().__init__(width, heads, 3)
 
     def forward(self, context: torch.Tensor, mask: torch.Tensor, names: torch.Tensor) -> torch.Tensor:
         """names (B, P, width): the names' embeddings; standardized positions (B, P, 3)."""
-        return self.out(self.norm(self.attend(self.query + names, context, mask)))
+        return self.read(self.query + names, context, mask)
 
     def loss(
         self,
@@ -119,7 +131,7 @@ class PointingHead(nn.Module):
         target: torch.Tensor,
     ) -> torch.Tensor:
         """Mean squared error over the valid (frame, name) pairs, in standardized units; target in metres."""
-        error = (self(context, mask, names) - (target - self.target_mean) / self.target_std).pow(2).mean(-1)
+        error = (self(context, mask, names) - self.standardized(target)).pow(2).mean(-1)
         return (error * valid).sum() / valid.sum().clamp_min(1)
 
     def batch_loss(
@@ -129,14 +141,12 @@ class PointingHead(nn.Module):
         names, valid = backbone.name_embeddings(batch["pointing_tokens"])
         return self.loss(context, mask, names, valid.to(context.dtype), batch["pointing"])
 
-    @torch.no_grad()
-    def fit_standardization(self, targets: torch.Tensor, valid: torch.Tensor, floor: float = 0.01) -> None:
-        """Per-axis mean and std (floored at 1 cm) of the valid positions (N, P, 3)."""
-        points = targets[valid.bool()].double()
+    def fit_standardization(self, targets: torch.Tensor, valid: torch.Tensor) -> None:
+        """From the valid positions of the training frames' targets (N, P, 3)."""
+        points = targets[valid.bool()]
         if len(points) == 0:
             raise ValueError("no pointing targets to fit: the stores name nothing to point at")
-        self.target_mean.copy_(points.mean(0))
-        self.target_std.copy_(points.std(0, correction=0).clamp_min(floor))
+        self.fit_points(points)
 
 
 def pool_context(context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -26,7 +26,7 @@ from pamae.training.context import ContextCache, LiveContext
 from pamae.training.ema import WeightAverage
 from pamae.training.failures import UnfinishedRun, write_failure
 from pamae.training.logs import LossLog, ValidationLog
-from pamae.training.objective import draw_noise, finetune_loss, pretrain_loss
+from pamae.training.objective import auxiliary_term_names, draw_noise, finetune_loss, pretrain_loss
 from pamae.training.run_dir import (
     changed_settings,
     finish_work_dir,
@@ -230,9 +230,7 @@ def train_run(
             "settings": settings,
         }
 
-    backbone = setup.model.backbone
-    extra = (*(["ground"] if backbone.grounding else []), *(["point"] if backbone.pointing else []))
-    log = LossLog(work / "losses.csv", start, extra) if world.main else None
+    log = LossLog(work / "losses.csv", start, auxiliary_term_names(setup.model)) if world.main else None
     val_log = ValidationLog(work / "validation.csv", start) if world.main else None
 
     def score():

@@ -36,11 +36,18 @@ AUXILIARY_HEADS = (
 )
 
 
-def auxiliary_terms(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict) -> dict:
-    """The backbone's auxiliary terms with their weights, {term: (loss, weight)}: L_ground of a
-    grounded backbone, L_point of a pointing one, none for the others; a backbone without its
-    targets in the batch is refused."""
-    backbone, terms = model.backbone, {}
+def auxiliary_term_names(model: VLA) -> tuple[str, ...]:
+    """The logged terms of the backbone's auxiliary heads (losses.csv's extra columns)."""
+    return tuple(term for term, name, _ in AUXILIARY_HEADS if getattr(model.backbone, name) is not None)
+
+
+def add_auxiliary_terms(
+    model: VLA, context: torch.Tensor, mask: torch.Tensor, batch: dict, total: torch.Tensor, terms: dict
+) -> torch.Tensor:
+    """total + each auxiliary head's weighted loss (L_ground of a grounded backbone, L_point of a
+    pointing one, none for the others), each logged in `terms`; a backbone without its targets in
+    the batch is refused."""
+    backbone = model.backbone
     for term, name, taught in AUXILIARY_HEADS:
         head = getattr(backbone, name)
         if head is None:
@@ -50,8 +57,9 @@ def auxiliary_terms(model: VLA, context: torch.Tensor, mask: torch.Tensor, batch
                 f"backbone {model.method.backbone!r} is taught {taught}: give --env-state files written "
                 f"by `pamae env-state` with the observation.{name}_target column"
             )
-        terms[term] = (head.batch_loss(backbone, context, mask, batch), getattr(backbone, f"{name}_weight"))
-    return terms
+        terms[term] = head.batch_loss(backbone, context, mask, batch)
+        total = total + getattr(backbone, f"{name}_weight") * terms[term]
+    return total
 
 
 def pretrain_loss(
@@ -65,11 +73,8 @@ def pretrain_loss(
     cond = model.condition(context, mask, state, batch["phi"])
     out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
-    total, terms = fm, {"fm": fm}
-    for name, (loss, weight) in auxiliary_terms(model, context, mask, batch).items():
-        terms[name] = loss
-        total = total + weight * loss
-    return total, terms
+    terms = {"fm": fm}
+    return add_auxiliary_terms(model, context, mask, batch, fm, terms), terms
 
 
 def finetune_loss(
@@ -101,7 +106,4 @@ def finetune_loss(
     for key, weight in weights.items():
         if weight != 0.0:
             total = total + weight * terms[key]
-    for name, (loss, aux_weight) in auxiliary_terms(model, context, mask, frames).items():
-        terms[name] = loss
-        total = total + aux_weight * loss
-    return total, terms
+    return add_auxiliary_terms(model, context, mask, frames, total, terms), terms
