@@ -3,8 +3,10 @@ policy lacks"), from the episode tables kept in docs/studies/tc_levers/.
 
     python docs/studies/tc_compare.py
 
-Per arm: successes of 50 and mean progress; against its reference arm, b and c (exact McNemar)
-and the progress difference with a sign-flip test (100k flips, seed 0).
+Per arm: successes of 50 and mean progress; against its reference arm, b and c (exact McNemar),
+the success difference with its 95% episode-bootstrap interval (trial states resampled; pooled
+seeds as strata) and the exact 80%-power MDE at the observed discordance, and the progress
+difference with a sign-flip test (100k flips, seed 0).
 """
 
 from pathlib import Path
@@ -12,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pamae.reporting.metrics import mcnemar_exact, minimum_detectable_difference
+from pamae.reporting.metrics import mcnemar_exact, minimum_detectable_difference, stratified_bootstrap
 
 TABLES = Path(__file__).parent / "tc_levers"
 PAIRS = [  # (arm, reference)
@@ -40,9 +42,15 @@ def compare(pairs: list[tuple[str, str]], tables: Path = TABLES) -> None:
         d = (a["progress"] - r["progress"]).to_numpy()
         flips = rng.choice([-1, 1], size=(100_000, len(d)))
         p = float((np.abs((flips * d).mean(1)) >= abs(d.mean()) - 1e-12).mean())
+        paired = (a["success"].astype(int) - r["success"].astype(int)).to_numpy()
+        parts = a.index.get_level_values(0)  # pooled arms: each part (training seed) a stratum
+        ci = stratified_bootstrap(paired, ["tc"] * len(paired), parts, seed=0)
+        mde = minimum_detectable_difference(len(paired), (b + c) / len(paired))
         print(
             f"{arm} vs {reference}: {int(a['success'].sum())}/{len(a)}, progress {a['progress'].mean():.3f}; "
-            f"b = {b}, c = {c}, McNemar p = {mcnemar_exact(b, c):.3g}; progress {d.mean():+.3f} (p = {p:.3f})"
+            f"b = {b}, c = {c}, McNemar p = {mcnemar_exact(b, c):.3g}; success {100 * ci.estimate:+.1f} "
+            f"[{100 * ci.low:+.1f}, {100 * ci.high:+.1f}] points (95% episode bootstrap), MDE at this "
+            f"discordance {100 * mde:.1f}; progress {d.mean():+.3f} (p = {p:.3f})"
         )
 
 

@@ -122,3 +122,8 @@ for e in 2 8; do
       --routing-out eval_pointing_s1_e$e.routing.parquet > eval_pointing_s1_e$e.log 2>&1
 done
 echo round4 done $(date)
+
+# ---- references on the same 50 trial states (this session's code and store)
+P=/work/main/.venv/bin; cd /work/gstudy
+$P/pamae reference --config cfg.yaml --scale cpu --reference expert --task table_cleaning --seed 0 --trials 50 --out ref_expert.parquet
+$P/pamae reference --config cfg.yaml --scale cpu --reference replay --task table_cleaning --seed 0 --trials 50 --demos demos --out ref_replay.parquet

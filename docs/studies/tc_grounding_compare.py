@@ -9,6 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import pandas as pd  # noqa: E402
 from tc_compare import compare  # noqa: E402
 
 TABLES = Path(__file__).parent / "tc_grounding"
@@ -26,6 +27,9 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
 ]  # fmt: skip
 
 if __name__ == "__main__":
+    for name in ("expert", "replay"):
+        ref = pd.read_parquet(TABLES / f"ref_{name}.parquet")
+        print(f"reference {name}: {int(ref['success'].sum())}/{len(ref)}")
     present = [
         (a, r)
         for a, r in PAIRS
