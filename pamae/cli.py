@@ -32,6 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("pamae.data.render", "render camera images for every frame of a demo store"),
     "label": ("pamae.data.labels", "rule-based phase labels for a demo store"),
     "env-state": ("pamae.data.env_state", "privileged object state of every frame (diagnostics only)"),
+    "layouts": (
+        "pamae.data.layouts",
+        "a task's first frames on many seeds, with the named things' positions",
+    ),
     "data-summary": ("pamae.data.demo_summary", "per-task table of demos and phase labels"),
     "contact-sheet": ("pamae.data.contact_sheet", "figure of key frames of one demo per task"),
     "check-expert": ("pamae.tasks.check", "measure a scripted expert's success rate over seeds"),

@@ -20,7 +20,7 @@ from pamae.data.env_state import (
 from pamae.data.store import read_store
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.backbone import GroundingHead, PointingHead
-from pamae.models.checkpoint import load_checkpoint
+from pamae.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from pamae.models.methods import MethodConfig
 from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM
 from pamae.models.normalize import Normalizer
@@ -207,3 +207,49 @@ def test_pointing_pretrain_reads_each_stores_names(tmp_path):
     fitted = load_checkpoint(tmp_path / "pre" / "model.pt")["model"]["backbone.pointing.target_mean"]
     assert np.abs(fitted.numpy() - 5.0).max() < 0.5  # fitted on the real names' positions only
     assert not load_policy(tmp_path / "pre" / "model.pt").needs_env_state
+
+
+def test_a_pretraining_starts_its_backbone_from_another_checkpoints(tmp_path, monkeypatch):
+    """--init-backbone (a backbone taught on rendered layouts, docs/protocol.md): the run's first
+    weights are the file's backbone and heads; the run records the file; a mismatch is refused."""
+    import pamae.training.setup as setup
+
+    demos, _ = make_stores(tmp_path, count=1, image_size=32)
+    config = tiny_config(tmp_path / "config.yaml", pretrain_steps=2, checkpoint_every=2)
+    env = [str(env_state_file(demos[0], tmp_path / "env.parquet", 0))]
+    grounded = ("pi0_grounded", None, None, "--env-state", *env)
+    run_train(config, "pretrain", grounded[0], tmp_path / "source", demos, *grounded[1:])
+    source = tmp_path / "source" / "model.pt"
+    started = {}
+    real = setup.start_backbone
+
+    def spy(model, *args):
+        real(model, *args)
+        started.update({k: v.clone() for k, v in model.backbone.state_dict().items()})
+
+    monkeypatch.setattr(setup, "start_backbone", spy)
+    extra = ("--init-backbone", str(source))
+    run_train(config, "pretrain", grounded[0], tmp_path / "next", demos, *grounded[1:], *extra)
+    weights = load_checkpoint(source)["model"]
+    assert started and all(torch.equal(v, weights[f"backbone.{k}"]) for k, v in started.items())
+    recorded = load_checkpoint(tmp_path / "next" / "model.pt")
+    assert recorded["init_backbone"] == str(source) and "init_backbone" in recorded["settings"]
+    with pytest.raises(CheckpointError, match="backbone 'pi0_grounded', but this run trains 'pi0'"):
+        run_train(config, "pretrain", "pi0", tmp_path / "plain", demos, None, None, *extra)
+    original = load_checkpoint(source)
+    other = {**original, "vocab": [*original["vocab"], "zebra"]}
+    other.pop("digests"), other.pop("format")
+    save_checkpoint(tmp_path / "other_vocab.pt", other)
+    with pytest.raises(CheckpointError, match=r"only in the file: \['zebra'\]; only in the stores: \[\]"):
+        run_train(
+            config,
+            "pretrain",
+            grounded[0],
+            tmp_path / "vocab",
+            demos,
+            *grounded[1:],
+            "--init-backbone",
+            str(tmp_path / "other_vocab.pt"),
+        )
+    with pytest.raises(ValueError, match="--init-backbone is for --stage pretrain"):
+        run_train(config, "finetune", "pi0", tmp_path / "ft", demos, None, source, *extra)

@@ -24,6 +24,18 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
     ("pointing_s1_e8", "base_s1_e8"), ("pointing_s1_e2", "base_s1_e2"),
     ("pointing_e8+pointing_s1_e8", "base_e8+base_s1_e8"),
     ("pointing_e2+pointing_s1_e2", "base_e2+base_s1_e2"),
+    # on rendered layouts (docs/studies/tc_layouts.sh): the backbone started from one taught on 8000 layouts
+    # (layoutinit), or co-trained on them throughout (cotrain), each against grounding of the same seed
+    ("layoutinit_e8", "grounded_e8"), ("layoutinit_e2", "grounded_e2"),
+    ("layoutinit_s1_e8", "grounded_s1_e8"), ("layoutinit_s1_e2", "grounded_s1_e2"),
+    ("layoutinit_e8+layoutinit_s1_e8", "grounded_e8+grounded_s1_e8"),
+    ("layoutinit_e2+layoutinit_s1_e2", "grounded_e2+grounded_s1_e2"),
+    ("cotrain_e8", "grounded_e8"), ("cotrain_e2", "grounded_e2"),
+    ("cotrain_s1_e8", "grounded_s1_e8"), ("cotrain_s1_e2", "grounded_s1_e2"),
+    ("cotrain_e8+cotrain_s1_e8", "grounded_e8+grounded_s1_e8"),
+    ("cotrain_e2+cotrain_s1_e2", "grounded_e2+grounded_s1_e2"),
+    ("cotrain_e2+cotrain_s1_e2", "base_e2+base_s1_e2"),
+    ("cotrain_e2+cotrain_s1_e2", "cotrain_e8+cotrain_s1_e8"),
 ]  # fmt: skip
 
 if __name__ == "__main__":

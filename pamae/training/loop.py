@@ -28,6 +28,7 @@ from pamae.training.failures import UnfinishedRun, write_failure
 from pamae.training.logs import LossLog, ValidationLog
 from pamae.training.objective import auxiliary_term_names, draw_noise, finetune_loss, pretrain_loss
 from pamae.training.run_dir import (
+    OPTIONAL_FILES,
     changed_settings,
     finish_work_dir,
     is_training_run,
@@ -151,7 +152,8 @@ def train_run(
     settings = run_settings(args, scale, method, cfg, train)
     if args.overwrite and args.out.exists():
         check_replaceable(args.out, is_training_run, "a training run")
-        inputs = [*args.demos, *(args.labels or []), *([args.init] if args.init else [])]
+        singles = [path for path in (args.init, *(getattr(args, k, None) for k in OPTIONAL_FILES)) if path]
+        inputs = [*args.demos, *(args.labels or []), *singles]
         inside = [path for path in inputs if Path(path).resolve().is_relative_to(args.out.resolve())]
         if inside:
             raise ValueError(
@@ -227,10 +229,12 @@ def train_run(
             "demos": plain(args.demos),
             "labels": plain(args.labels or []),
             "init": str(args.init or ""),
+            **{key: str(getattr(args, key)) for key in OPTIONAL_FILES if getattr(args, key, None)},
             "settings": settings,
         }
 
-    log = LossLog(work / "losses.csv", start, auxiliary_term_names(setup.model)) if world.main else None
+    extra = (*auxiliary_term_names(setup.model), *(("ground_layouts",) if setup.layouts is not None else ()))
+    log = LossLog(work / "losses.csv", start, extra) if world.main else None
     val_log = ValidationLog(work / "validation.csv", start) if world.main else None
 
     def score():
@@ -277,7 +281,15 @@ def train_run(
             ACTION_DIM,
             torch.Generator().manual_seed(stream_seed(args.seed, 2, step)),
         )
-        batch = to_device(setup.dataset.__getitems__(index.tolist()), device)
+        batch = setup.dataset.__getitems__(index.tolist())
+        if setup.layouts is not None:
+            picks = torch.randint(
+                len(setup.layouts),
+                (batch_size,),
+                generator=torch.Generator().manual_seed(stream_seed(args.seed, 4, step)),
+            )
+            batch["layouts"] = setup.layouts.batch(picks[rows])
+        batch = to_device(batch, device)
         weights = {} if init is None else method.loss_weights(step, total)
         with autocast(device, dtype):
             loss, terms = engine(batch, noise[rows].to(device), tau[rows].to(device), weights)

@@ -74,7 +74,14 @@ def pretrain_loss(
     out = model.velocity(interpolate(chunk, noise, tau), tau, cond)
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
     terms = {"fm": fm}
-    return add_auxiliary_terms(model, context, mask, batch, fm, terms), terms
+    total = add_auxiliary_terms(model, context, mask, batch, fm, terms)
+    if "layouts" in batch:  # --layouts: the grounding head also learns on rendered first frames
+        layouts = batch["layouts"]
+        state = normalizer.normalize("state", layouts["state"])
+        context, mask = model.encode(layouts["images"], layouts["tokens"], state)
+        terms["ground_layouts"] = model.backbone.grounding.loss(context, mask, layouts["grounding"])
+        total = total + model.backbone.grounding_weight * terms["ground_layouts"]
+    return total, terms
 
 
 def finetune_loss(

@@ -53,6 +53,9 @@ def code_digest() -> str:
     return digest.hexdigest()[:16]
 
 
+OPTIONAL_FILES = ("init_backbone", "layouts")  # recorded only when given: other runs' settings stay
+
+
 def run_settings(
     args: argparse.Namespace, scale: str, method: MethodConfig, cfg: ModelConfig, train: dict
 ) -> dict:
@@ -73,6 +76,7 @@ def run_settings(
             else {}
         ),
         "init": file_digest(args.init) if args.init else "",
+        **{key: file_digest(getattr(args, key)) for key in OPTIONAL_FILES if getattr(args, key, None)},
         "live_context": bool(args.live_context),
         "code": code_digest(),
     }

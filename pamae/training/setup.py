@@ -14,8 +14,9 @@ from tqdm import tqdm
 
 from pamae.common.features import POINTING_MAX
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, source_fingerprint
+from pamae.data.layouts import Layouts, read_layouts
 from pamae.data.tokenizer import WordTokenizer
-from pamae.models.checkpoint import CheckpointError, check_finished
+from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint
 from pamae.models.methods import MethodConfig
 from pamae.models.model_config import ModelConfig, variant_of
 from pamae.models.normalize import Normalizer
@@ -97,6 +98,7 @@ class Setup:
     contexts: Callable | None = None  # fine-tuning: global frame index -> (h_t, mask)
     validation: ValidationSet | None = None  # held-out frames, fixed noise and tau
     val_contexts: Callable | None = None  # h_t of the validation frames (live in pretraining)
+    layouts: Layouts | None = None  # first frames co-trained on by the grounding head (--layouts)
 
 
 def setup_pretrain(
@@ -133,14 +135,45 @@ def setup_pretrain(
         model.backbone.pointing.fit_standardization(
             data.pointing[train_frames], named[data.task[train_frames]]
         )
+    if getattr(args, "init_backbone", None) is not None:
+        start_backbone(model, tokenizer, cfg, args.init_backbone)
     model.to(device)
     t95 = data.t95(~held)
     dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
+    if getattr(args, "layouts", None) is not None:
+        if model.backbone.grounding is None:
+            raise ValueError(
+                f"--layouts co-trains a grounding head; backbone {method.backbone!r} has none "
+                "(pi0_grounded has)"
+            )
+        setup.layouts = read_layouts(args.layouts, tokenizer, cfg.max_tokens, setup.image_size)
     if held.any():
         setup.validation = ValidationSet.build(dataset, held)
         setup.val_contexts = LiveContext(model, dataset, normalizer)
     return setup
+
+
+def start_backbone(model: VLA, tokenizer: WordTokenizer, cfg: ModelConfig, path: Path) -> None:
+    """Pretraining from a trained backbone (--init-backbone: any pamae checkpoint of the same
+    backbone variant, sizes and vocabulary, e.g. one taught to locate things on rendered layouts,
+    docs/protocol.md): its backbone weights, auxiliary heads and their standardization replace the
+    fresh ones; the action expert and the normalizer start as in any pretraining."""
+    where = f"--init-backbone {path}"
+    init = load_checkpoint(path)
+    variant = init.get("method", {}).get("backbone")
+    if variant != model.method.backbone:
+        raise CheckpointError(f"{where}: backbone {variant!r}, but this run trains {model.method.backbone!r}")
+    if init.get("model_config") != cfg.to_dict():
+        raise CheckpointError(f"{where}: model sizes differ from this scale's `model:` block")
+    if init.get("vocab") != tokenizer.vocab:
+        theirs, ours = set(init.get("vocab", [])), set(tokenizer.vocab)
+        raise CheckpointError(
+            f"{where}: its vocabulary differs from the one built from --demos (only in the file: "
+            f"{sorted(theirs - ours)}; only in the stores: {sorted(ours - theirs)})"
+        )
+    weights = {k.removeprefix("backbone."): v for k, v in init["model"].items() if k.startswith("backbone.")}
+    model.backbone.load_state_dict(weights)
 
 
 def check_init(

@@ -11,6 +11,13 @@ at the end of a pretraining; see pamae.training.validation),
 validation_frames.parquet (the final model's val_fm per held-out frame), last.pt (every
 checkpoint_every steps, for --resume) and model.pt (written once, at the end: the run's product).
 
+`--init-backbone CKPT` starts a pretraining's backbone (and its auxiliary heads) from another
+checkpoint's, of the same variant, sizes and vocabulary (a study: a backbone taught to locate
+things on rendered layouts, docs/protocol.md); everything else starts as in any pretraining.
+`--layouts FILE` (pretraining of a grounded backbone) adds, at every step, the grounding loss on
+batch_size first frames drawn from a `pamae layouts` file (seeded per step), beside the demos' terms;
+logged as `ground_layouts`.
+
 Held-out episodes: the last --holdout-episodes episodes of every store (default
 scales.<S>.train.validation_episodes) are never trained on, nor used to fit the normalizer,
 T95 or the phi statistics; fine-tuning and a pretraining on the same stores hold out the same
@@ -77,6 +84,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--init", type=Path, default=None, help="pretrained model.pt (fine-tuning)")
     parser.add_argument(
+        "--init-backbone",
+        type=Path,
+        default=None,
+        help="pretraining only: start the backbone from this checkpoint's (same variant, sizes, vocabulary)",
+    )
+    parser.add_argument(
+        "--layouts",
+        type=Path,
+        default=None,
+        help="pretraining only: `pamae layouts` file whose first frames co-train the grounding head",
+    )
+    parser.add_argument(
         "--holdout-episodes",
         type=int,
         default=None,
@@ -111,12 +130,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_arguments(parser)
 
 
+SINGLE_FILES = ("--init", "--init-backbone", "--layouts")
+
+
 def check_paths(args: argparse.Namespace) -> None:
     """Every path flag names what it should (a store folder, a file), before anything is read or
     written; the error says what was given instead."""
     for store in args.demos:
         existing_dir(store, "--demos")
-    for flag, files in (("--labels", args.labels), ("--env-state", args.env_state), ("--init", [args.init])):
+    singles = [(flag, [getattr(args, flag[2:].replace("-", "_"), None)]) for flag in SINGLE_FILES]
+    for flag, files in (("--labels", args.labels), ("--env-state", args.env_state), *singles):
         for path in files or []:
             if path is not None:
                 existing_file(path, flag)
@@ -140,7 +163,10 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
                 f"--method {args.method!r}: pretraining takes a backbone variant, one of {BACKBONES}"
             )
         if args.init is not None:
-            raise ValueError("--init is for --stage finetune; pretraining starts from scratch")
+            raise ValueError(
+                "--init is for --stage finetune; pretraining starts from scratch (or its backbone from "
+                "--init-backbone)"
+            )
         method = MethodConfig.backbone_only(args.method)
     else:
         entry = config.get("methods", {}).get(args.method, {})
@@ -150,6 +176,9 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
                 f"evaluate {entry['of']}'s checkpoint with pamae eval --action-noise {entry['action_noise']}"
             )
         method = MethodConfig.from_config(config, args.method)
+        for flag in ("--init-backbone", "--layouts"):
+            if getattr(args, flag[2:].replace("-", "_"), None) is not None:
+                raise ValueError(f"{flag} is for --stage pretrain; fine-tuning starts from --init")
         if args.init is None:
             raise ValueError(f"--stage finetune --method {args.method} needs --init (a pretrained model.pt)")
         if args.labels is None:

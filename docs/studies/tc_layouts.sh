@@ -1,0 +1,56 @@
+#!/bin/bash
+# Teaching the binding on rendered layouts (docs/protocol.md, "Teaching the binding on rendered layouts"): the
+# scripts as run from /work/lstudy with the code of this commit (its venv at /work/main/.venv), beside the
+# grounding study's folder /work/gstudy (its cfg.yaml, rendered 60-demo store, env-state file and probe store;
+# docs/studies/tc_grounding.sh). Each run*.sh was started twice, for training seeds 0 and 1, side by side:
+#   bash run1.sh layouts_s0 0 backbone_g0.pt & bash run1.sh layouts_s1 1 backbone_g1.pt
+#   bash run2.sh cotrain_s0 0 & bash run2.sh cotrain_s1 1
+
+# ---- prep (in this order; the two backbone trainings side by side)
+P=/work/main/.venv/bin; S=/work/main/docs/studies
+$P/python $S/tc_layouts.py make 8000 300000 layouts8k.npz      # 56.8 s
+$P/python $S/tc_layouts.py train layouts8k.npz /work/gstudy/rendered backbone_g0.pt --steps 6000 --seed 0 > train_g0.log
+$P/python $S/tc_layouts.py train layouts8k.npz /work/gstudy/rendered backbone_g1.pt --steps 6000 --seed 1 > train_g1.log
+# the same 8000 layouts through the product command (array for array equal to layouts8k.npz), for run2
+$P/pamae layouts --config /work/gstudy/cfg.yaml --scale cpu --task table_cleaning --count 8000 --seed 300000 --out tc_layouts8k.npz
+
+# ---- run1.sh
+# pi0_grounded pretrained on T.C.'s 60 DART demos (6000 steps, EMA: the recipe of "Teaching the binding"),
+# its backbone started from the layouts-trained one of the same seed; then eval at E = 8 and 2, the
+# head probe on the 40 unseen layouts of the probe store, and the target trace at E = 2
+set -euo pipefail
+cd /work/lstudy
+P=/work/main/.venv/bin; S=/work/main/docs/studies; G=/work/gstudy
+name=$1 seed=$2 init=$3
+while [ ! -f $init ]; do sleep 15; done
+[ -f run_$name/model.pt ] || $P/pamae train --stage pretrain --method pi0_grounded --seed $seed --config $G/cfg.yaml \
+    --scale cpu --holdout-episodes 6 --out run_$name --threads 1 --demos $G/rendered --env-state $G/envstate.parquet \
+    --init-backbone $init > train_$name.log 2>&1
+for e in 2 8; do
+  [ -f eval_${name}_e$e.parquet ] || $P/pamae eval --config $G/cfg.yaml --scale cpu --policy run_$name/model.pt \
+      --method pi0_grounded --task table_cleaning --seed 0 --trials 50 --execute $e --out eval_${name}_e$e.parquet \
+      --routing-out eval_${name}_e$e.routing.parquet > eval_${name}_e$e.log 2>&1
+done
+[ -f probe_$name.txt ] || $P/python $S/tc_grounding_probe.py run_$name/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$name.txt 2>probe_$name.err
+[ -f trace_${name}_e2.txt ] || $P/python $S/tc_target_trace.py run_$name/model.pt 2 50 > trace_${name}_e2.txt 2>trace_${name}_e2.err
+echo $name done $(date)
+
+# ---- run2.sh
+# co-training: pi0_grounded pretrained from scratch on T.C.'s 60 DART demos (6000 steps, EMA) with, at every
+# step, the grounding loss on 32 first frames of the 8000 layouts (`pamae train --layouts`); then eval at
+# E = 8 and 2, the head probe on the probe store's 40 unseen layouts, the target trace at E = 2
+set -euo pipefail
+cd /work/lstudy
+P=/work/main/.venv/bin; S=/work/main/docs/studies; G=/work/gstudy
+name=$1 seed=$2; shift 2
+[ -f run_$name/model.pt ] || $P/pamae train --stage pretrain --method pi0_grounded --seed $seed --config $G/cfg.yaml \
+    --scale cpu --holdout-episodes 6 --out run_$name --threads 1 --demos $G/rendered --env-state $G/envstate.parquet \
+    --layouts tc_layouts8k.npz "$@" > train_$name.log 2>&1
+for e in 2 8; do
+  [ -f eval_${name}_e$e.parquet ] || $P/pamae eval --config $G/cfg.yaml --scale cpu --policy run_$name/model.pt \
+      --method pi0_grounded --task table_cleaning --seed 0 --trials 50 --execute $e --out eval_${name}_e$e.parquet \
+      --routing-out eval_${name}_e$e.routing.parquet > eval_${name}_e$e.log 2>&1
+done
+[ -f probe_$name.txt ] || $P/python $S/tc_grounding_probe.py run_$name/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$name.txt 2>probe_$name.err
+[ -f trace_${name}_e2.txt ] || $P/python $S/tc_target_trace.py run_$name/model.pt 2 50 > trace_${name}_e2.txt 2>trace_${name}_e2.err
+echo $name done $(date)

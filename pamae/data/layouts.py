@@ -1,0 +1,141 @@
+"""`pamae layouts`: a task's first frames on many episode seeds, with where the named things are.
+
+A layout is what a policy sees before the arm moves (both cameras, the instruction, the robot
+state) and the grounding target of that scene (`PamaeTask.grounding_target`: where the
+instruction's object is and where it goes). It costs one reset and one render, no scripted
+demonstration (about 150 a second here), so a backbone can be taught to find the named object on
+thousands of scenes while it learns to act from a few dozen demos: `pamae train --stage pretrain
+--layouts FILE` co-trains a grounded backbone's head on them (a study: docs/protocol.md, "Teaching
+the binding on rendered layouts"). The file is one compressed .npz (`LAYOUT_ARRAYS`), written
+atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pamae.common.atomic import atomic_file
+from pamae.common.features import GROUNDING_DIM, STATE_DIM
+from pamae.common.settings import add_config_arguments, step_config
+from pamae.data.tokenizer import WordTokenizer, words
+
+# array -> (what it holds, its shape after the layout axis; "S" is the image size)
+LAYOUT_ARRAYS = {
+    "seeds": ("the episode seed of each layout", ()),
+    "instructions": ("the instruction", ()),
+    "agentview": ("the agentview camera's first frame, uint8", ("S", "S", 3)),
+    "wrist": ("the wrist camera's first frame, uint8", ("S", "S", 3)),
+    "state": ("the robot state s_0", (STATE_DIM,)),
+    "grounding": ("PamaeTask.grounding_target(), metres", (GROUNDING_DIM,)),
+}
+
+
+def make_layouts(task: str, count: int, seed: int, image_size: int, randomization: float) -> dict:
+    """The first frames of episodes seed .. seed + count - 1 of `task`, as LAYOUT_ARRAYS."""
+    from pamae.tasks.registry import make_env
+
+    env = make_env(task, camera_size=image_size, randomization=randomization, observations=False)
+    rows: dict[str, list] = {key: [] for key in LAYOUT_ARRAYS}
+    try:
+        for episode in tqdm(range(seed, seed + count), desc=f"layouts {task}", mininterval=5.0):
+            env.reset_episode(episode)
+            views = env.render_cameras()
+            rows["seeds"].append(episode)
+            rows["instructions"].append(env.instruction)
+            rows["agentview"].append(views["agentview"])
+            rows["wrist"].append(views["robot0_eye_in_hand"])
+            rows["state"].append(env.robot_state())
+            rows["grounding"].append(env.grounding_target())
+    finally:
+        env.close()
+    return {key: np.stack(values) for key, values in rows.items()}
+
+
+def write_layouts(path: Path, arrays: dict, task: str, overwrite: bool = False) -> None:
+    with atomic_file(Path(path), overwrite=overwrite) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, task=np.array(task), **arrays)
+
+
+@dataclass
+class Layouts:
+    """A layouts file read for training: images (N, 2, S, S, 3) uint8 in the store's camera order,
+    token ids (N, max_tokens), state (N, STATE_DIM), grounding targets (N, GROUNDING_DIM)."""
+
+    task: str
+    images: torch.Tensor
+    tokens: torch.Tensor
+    state: torch.Tensor
+    grounding: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def batch(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {
+            "images": self.images[rows],
+            "tokens": self.tokens[rows],
+            "state": self.state[rows],
+            "grounding": self.grounding[rows],
+        }
+
+
+def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_size: int) -> Layouts:
+    """A file of `pamae layouts`, checked against what the run trains on: every array present with
+    its shape, the stores' image size, and no instruction word the stores' vocabulary lacks (it
+    would read as <unk>); errors name the file and the array."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"layouts file {path} does not exist; run `pamae layouts`")
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {key: data[key] for key in (*LAYOUT_ARRAYS, "task") if key in data}
+    missing = [key for key in LAYOUT_ARRAYS if key not in arrays]
+    if missing:
+        raise ValueError(
+            f"{path}: no array {missing[0]!r} ({LAYOUT_ARRAYS[missing[0]][0]}); rerun `pamae layouts`"
+        )
+    count = len(arrays["seeds"])
+    for key, (what, tail) in LAYOUT_ARRAYS.items():
+        shape = (count, *(image_size if d == "S" else d for d in tail))
+        if arrays[key].shape != shape:
+            raise ValueError(f"{path}: {key!r} ({what}) has shape {arrays[key].shape}, expected {shape}")
+    unknown = sorted({w for text in arrays["instructions"] for w in words(str(text))} - set(tokenizer.vocab))
+    if unknown:
+        raise ValueError(
+            f"{path}: its instructions use words the stores' instructions never do ({unknown}): "
+            "make the layouts from the task the stores are of"
+        )
+    return Layouts(
+        str(arrays.get("task", "")),
+        torch.from_numpy(np.stack([arrays["agentview"], arrays["wrist"]], axis=1)),
+        torch.stack([tokenizer.encode(str(text), max_tokens) for text in arrays["instructions"]]),
+        torch.from_numpy(arrays["state"].astype(np.float32)),
+        torch.from_numpy(arrays["grounding"].astype(np.float32)),
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--task", required=True, help="a task id (pamae.tasks)")
+    parser.add_argument("--count", type=int, required=True, help="how many layouts (episode seeds)")
+    parser.add_argument("--seed", type=int, required=True, help="the first episode seed")
+    parser.add_argument("--out", type=Path, required=True, help=".npz file to create")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+
+
+def run(args: argparse.Namespace) -> None:
+    config, _ = step_config(args)
+    if args.count < 1:
+        raise ValueError(f"--count must be positive, got {args.count}")
+    if args.out.exists() and not args.overwrite:
+        raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
+    data = config["scales"][config["scale"]]["data"]
+    size, randomization = int(data["image_size"]), float(data["randomization"])
+    arrays = make_layouts(args.task, args.count, args.seed, size, randomization)
+    write_layouts(args.out, arrays, args.task, overwrite=args.overwrite)
+    print(f"{args.count} layouts of {args.task} ({size} px, randomization {randomization}) -> {args.out}")
