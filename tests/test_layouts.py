@@ -79,6 +79,35 @@ def test_co_training_adds_the_layouts_grounding_loss_and_changes_the_backbone(tm
         run_train(config, "pretrain", "pi0", tmp_path / "pi0", demos, None, None, "--layouts", layouts)
 
 
+def test_fine_tuning_co_trains_on_layouts_too(tmp_path):
+    """Full fine-tuning trains the backbone on the demos alone unless the layouts stay in the batches."""
+    demos, labels = make_stores(tmp_path, count=1, image_size=32)
+    config = tiny_config(tmp_path / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2)
+    env = str(env_state_file(demos[0], tmp_path / "env.parquet", 0))
+    layouts = str(synthetic_layouts(tmp_path / "layouts.npz"))
+    run_train(config, "pretrain", "pi0_grounded", tmp_path / "pre", demos, None, None, "--env-state", env)
+    init = tmp_path / "pre" / "model.pt"
+    tune = ("finetune", "pi0_grounded", tmp_path / "ft", demos, labels, init, "--env-state", env)
+    run_train(config, *tune, "--layouts", layouts)
+    losses = pd.read_csv(tmp_path / "ft" / "losses.csv")
+    assert (losses["ground_layouts"] > 0).all() and (losses["ground"] > 0).all()
+    frozen = tiny_config(tmp_path / "frozen.yaml", pretrain_steps=2, finetune_steps=2, backbone="frozen")
+    with pytest.raises(ValueError, match="`backbone: frozen` keeps fixed"):
+        run_train(
+            frozen,
+            "finetune",
+            "pi0_grounded",
+            tmp_path / "fz",
+            demos,
+            labels,
+            init,
+            "--env-state",
+            env,
+            "--layouts",
+            layouts,
+        )
+
+
 def test_pamae_layouts_records_where_the_named_object_is(tmp_path):
     out = tmp_path / "layouts.npz"
     cmd = [sys.executable, "-m", "pamae", "layouts", "--scale", "smoke", "--task", "table_cleaning"]

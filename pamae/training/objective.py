@@ -62,6 +62,21 @@ def add_auxiliary_terms(
     return total
 
 
+def add_layouts_term(
+    model: VLA, normalizer: Normalizer, batch: dict, total: torch.Tensor, terms: dict
+) -> torch.Tensor:
+    """total + the grounding loss on the batch's rendered first frames (--layouts: co-training, so
+    the demos do not overwrite the binding the scenes teach), logged as "ground_layouts"; a batch
+    without layouts is returned as it is."""
+    if "layouts" not in batch:
+        return total
+    layouts = batch["layouts"]
+    state = normalizer.normalize("state", layouts["state"])
+    context, mask = model.encode(layouts["images"], layouts["tokens"], state)
+    terms["ground_layouts"] = model.backbone.grounding.loss(context, mask, layouts["grounding"])
+    return total + model.backbone.grounding_weight * terms["ground_layouts"]
+
+
 def pretrain_loss(
     model: VLA, batch: dict, normalizer: Normalizer, noise: torch.Tensor, tau: torch.Tensor
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -75,13 +90,7 @@ def pretrain_loss(
     fm = flow_matching_loss(out.velocity, target_velocity(chunk, noise), batch["action_mask"])
     terms = {"fm": fm}
     total = add_auxiliary_terms(model, context, mask, batch, fm, terms)
-    if "layouts" in batch:  # --layouts: the grounding head also learns on rendered first frames
-        layouts = batch["layouts"]
-        state = normalizer.normalize("state", layouts["state"])
-        context, mask = model.encode(layouts["images"], layouts["tokens"], state)
-        terms["ground_layouts"] = model.backbone.grounding.loss(context, mask, layouts["grounding"])
-        total = total + model.backbone.grounding_weight * terms["ground_layouts"]
-    return total, terms
+    return add_layouts_term(model, normalizer, batch, total, terms), terms
 
 
 def finetune_loss(
@@ -113,4 +122,5 @@ def finetune_loss(
     for key, weight in weights.items():
         if weight != 0.0:
             total = total + weight * terms[key]
-    return add_auxiliary_terms(model, context, mask, frames, total, terms), terms
+    total = add_auxiliary_terms(model, context, mask, frames, total, terms)
+    return add_layouts_term(model, normalizer, pair, total, terms), terms

@@ -141,17 +141,26 @@ def setup_pretrain(
     t95 = data.t95(~held)
     dataset = FrameDataset(data, tokenizer, cfg.horizon, cfg.max_tokens, t95, episodes=~held)
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(data.images.shape[2]))
-    if getattr(args, "layouts", None) is not None:
-        if model.backbone.grounding is None:
-            raise ValueError(
-                f"--layouts co-trains a grounding head; backbone {method.backbone!r} has none "
-                "(pi0_grounded has)"
-            )
-        setup.layouts = read_layouts(args.layouts, tokenizer, cfg.max_tokens, setup.image_size)
+    attach_layouts(args, setup, cfg)
     if held.any():
         setup.validation = ValidationSet.build(dataset, held)
         setup.val_contexts = LiveContext(model, dataset, normalizer)
     return setup
+
+
+def attach_layouts(args: argparse.Namespace, setup: Setup, cfg: ModelConfig) -> None:
+    """--layouts: the rendered first frames the grounding head co-trains on, read for this run's
+    vocabulary and image size; refused where nothing could learn from them."""
+    if getattr(args, "layouts", None) is None:
+        return
+    backbone = setup.model.backbone
+    if backbone.grounding is None:
+        raise ValueError(
+            f"--layouts co-trains a grounding head; backbone {backbone.variant!r} has none (pi0_grounded has)"
+        )
+    if not next(backbone.parameters()).requires_grad:
+        raise ValueError("--layouts trains the backbone, which `backbone: frozen` keeps fixed")
+    setup.layouts = read_layouts(args.layouts, setup.tokenizer, cfg.max_tokens, setup.image_size)
 
 
 def start_backbone(model: VLA, tokenizer: WordTokenizer, cfg: ModelConfig, path: Path) -> None:
@@ -251,6 +260,7 @@ def setup_finetune(
         contexts = build_cache(live, data, files)
         data.images = None  # the cache replaces the images; free them
     setup = Setup(model, normalizer, tokenizer, data, dataset, t95, int(init["image_size"]), contexts)
+    attach_layouts(args, setup, cfg)
     if held.any():
         setup.validation = ValidationSet.build(dataset, held)
         setup.val_contexts = live if not frozen else contexts

@@ -14,7 +14,7 @@ checkpoint_every steps, for --resume) and model.pt (written once, at the end: th
 `--init-backbone CKPT` starts a pretraining's backbone (and its auxiliary heads) from another
 checkpoint's, of the same variant, sizes and vocabulary (a study: a backbone taught to locate
 things on rendered layouts, docs/protocol.md); everything else starts as in any pretraining.
-`--layouts FILE` (pretraining of a grounded backbone) adds, at every step, the grounding loss on
+`--layouts FILE` (a grounded backbone, either stage) adds, at every step, the grounding loss on
 batch_size first frames drawn from a `pamae layouts` file (seeded per step), beside the demos' terms;
 logged as `ground_layouts`.
 
@@ -93,7 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--layouts",
         type=Path,
         default=None,
-        help="pretraining only: `pamae layouts` file whose first frames co-train the grounding head",
+        help="`pamae layouts` file whose first frames co-train the grounding head (pi0_grounded)",
     )
     parser.add_argument(
         "--holdout-episodes",
@@ -176,9 +176,8 @@ def resolve(args: argparse.Namespace) -> tuple[dict, str, MethodConfig, dict]:
                 f"evaluate {entry['of']}'s checkpoint with pamae eval --action-noise {entry['action_noise']}"
             )
         method = MethodConfig.from_config(config, args.method)
-        for flag in ("--init-backbone", "--layouts"):
-            if getattr(args, flag[2:].replace("-", "_"), None) is not None:
-                raise ValueError(f"{flag} is for --stage pretrain; fine-tuning starts from --init")
+        if getattr(args, "init_backbone", None) is not None:
+            raise ValueError("--init-backbone is for --stage pretrain; fine-tuning starts from --init")
         if args.init is None:
             raise ValueError(f"--stage finetune --method {args.method} needs --init (a pretrained model.pt)")
         if args.labels is None:
