@@ -31,7 +31,7 @@ def synthetic_layouts(
         "state": rng.normal(size=(count, STATE_DIM)).astype(np.float32),
         "grounding": (5.0 + rng.normal(size=(count, GROUNDING_DIM))).astype(np.float32),
     }
-    write_layouts(path, arrays, "synthetic")
+    write_layouts(path, arrays, "synthetic", 1.0)
     return path
 
 
@@ -111,15 +111,17 @@ def test_fine_tuning_co_trains_on_layouts_too(tmp_path):
 def test_pamae_layouts_records_where_the_named_object_is(tmp_path):
     out = tmp_path / "layouts.npz"
     cmd = [sys.executable, "-m", "pamae", "layouts", "--scale", "smoke", "--task", "table_cleaning"]
-    subprocess.run([*cmd, "--count", "3", "--seed", "7", "--out", str(out)], check=True, timeout=300)
+    made = [*cmd, "--count", "3", "--seed", "7", "--randomization", "0.5", "--out", str(out)]
+    subprocess.run(made, check=True, timeout=300)
     with np.load(out) as data:
         assert data["seeds"].tolist() == [7, 8, 9] and str(data["task"]) == "table_cleaning"
+        assert float(data["randomization"]) == 0.5
         assert data["agentview"].shape == (3, 32, 32, 3) and data["agentview"].dtype == np.uint8
         instructions, targets = data["instructions"], data["grounding"]
     from pamae.tasks.registry import make_env
     from pamae.tasks.table_cleaning import OBJECTS
 
-    env = make_env("table_cleaning", camera_size=32, randomization=1.0, observations=False)
+    env = make_env("table_cleaning", camera_size=32, randomization=0.5, observations=False)
     for seed, text, target in zip((7, 8, 9), instructions, targets, strict=True):
         env.reset_episode(seed)
         named = [i for i, spec in enumerate(OBJECTS) if spec.label in str(text)]

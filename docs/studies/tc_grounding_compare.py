@@ -36,6 +36,12 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
     ("cotrain_e2+cotrain_s1_e2", "grounded_e2+grounded_s1_e2"),
     ("cotrain_e2+cotrain_s1_e2", "base_e2+base_s1_e2"),
     ("cotrain_e2+cotrain_s1_e2", "cotrain_e8+cotrain_s1_e8"),
+    # co-trained on the first 1000 of the 8000 layouts, against 8000
+    ("cotrain1k_e8+cotrain1k_s1_e8", "cotrain_e8+cotrain_s1_e8"),
+    ("cotrain1k_e2+cotrain1k_s1_e2", "cotrain_e2+cotrain_s1_e2"),
+    ("cotrain1k_e2+cotrain1k_s1_e2", "grounded_e2+grounded_s1_e2"),
+    # the co-trained seed-0 policy fully fine-tuned (6000 steps, no layouts) against itself before
+    ("ft_cotrain_e2", "cotrain_e2"),
 ]  # fmt: skip
 
 if __name__ == "__main__":

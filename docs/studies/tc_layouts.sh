@@ -54,3 +54,43 @@ done
 [ -f probe_$name.txt ] || $P/python $S/tc_grounding_probe.py run_$name/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$name.txt 2>probe_$name.err
 [ -f trace_${name}_e2.txt ] || $P/python $S/tc_target_trace.py run_$name/model.pt 2 50 > trace_${name}_e2.txt 2>trace_${name}_e2.err
 echo $name done $(date)
+
+# (run3.sh, with tc_layouts1k.npz = `pamae layouts ... --count 1000 --seed 300000`, the first 1000 of the 8000:
+#   bash run3.sh cotrain1k_s0 0 tc_layouts1k.npz & bash run3.sh cotrain1k_s1 1 tc_layouts1k.npz)
+# ---- run3.sh (run2.sh with the layouts file as its third argument)
+# co-training: pi0_grounded pretrained from scratch on T.C.'s 60 DART demos (6000 steps, EMA) with, at every
+# step, the grounding loss on 32 first frames of the 8000 layouts (`pamae train --layouts`); then eval at
+# E = 8 and 2, the head probe on the probe store's 40 unseen layouts, the target trace at E = 2
+set -euo pipefail
+cd /work/lstudy
+P=/work/main/.venv/bin; S=/work/main/docs/studies; G=/work/gstudy
+name=$1 seed=$2 LAYOUTS=$3; shift 3
+[ -f run_$name/model.pt ] || $P/pamae train --stage pretrain --method pi0_grounded --seed $seed --config $G/cfg.yaml \
+    --scale cpu --holdout-episodes 6 --out run_$name --threads 1 --demos $G/rendered --env-state $G/envstate.parquet \
+    --layouts $LAYOUTS "$@" > train_$name.log 2>&1
+for e in 2 8; do
+  [ -f eval_${name}_e$e.parquet ] || $P/pamae eval --config $G/cfg.yaml --scale cpu --policy run_$name/model.pt \
+      --method pi0_grounded --task table_cleaning --seed 0 --trials 50 --execute $e --out eval_${name}_e$e.parquet \
+      --routing-out eval_${name}_e$e.routing.parquet > eval_${name}_e$e.log 2>&1
+done
+[ -f probe_$name.txt ] || $P/python $S/tc_grounding_probe.py run_$name/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$name.txt 2>probe_$name.err
+[ -f trace_${name}_e2.txt ] || $P/python $S/tc_target_trace.py run_$name/model.pt 2 50 > trace_${name}_e2.txt 2>trace_${name}_e2.err
+echo $name done $(date)
+
+# ---- run4.sh
+# does the binding survive fine-tuning without the layouts? run_cotrain_s0 fully fine-tuned (the cpu scale's
+# recipe: 6000 steps x 32 pairs, backbone at backbone_lr, EMA) as pi0_grounded on the same 60 demos, no layouts;
+# then the head probe on the probe store's 40 unseen layouts and eval at E = 2
+set -euo pipefail
+cd /work/lstudy
+P=/work/main/.venv/bin; S=/work/main/docs/studies; G=/work/gstudy
+[ -f labels.parquet ] || $P/pamae label --config $G/cfg.yaml --scale cpu --demos $G/demos --out labels.parquet
+name=ft_cotrain_s0
+[ -f run_$name/model.pt ] || $P/pamae train --stage finetune --method pi0_grounded --seed 0 --config $G/cfg.yaml \
+    --scale cpu --holdout-episodes 6 --out run_$name --threads 1 --demos $G/rendered --labels labels.parquet \
+    --env-state $G/envstate.parquet --init run_cotrain_s0/model.pt > train_$name.log 2>&1
+[ -f probe_$name.txt ] || $P/python $S/tc_grounding_probe.py run_$name/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$name.txt 2>probe_$name.err
+[ -f eval_${name}_e2.parquet ] || $P/pamae eval --config $G/cfg.yaml --scale cpu --policy run_$name/model.pt \
+    --method pi0_grounded --task table_cleaning --seed 0 --trials 50 --execute 2 --out eval_${name}_e2.parquet \
+    --routing-out eval_${name}_e2.routing.parquet > eval_${name}_e2.log 2>&1
+echo $name done $(date)

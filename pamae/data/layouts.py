@@ -22,7 +22,8 @@ from tqdm import tqdm
 
 from pamae.common.atomic import atomic_file
 from pamae.common.features import GROUNDING_DIM, STATE_DIM
-from pamae.common.settings import add_config_arguments, step_config
+from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
+from pamae.data.collect import SPLITS
 from pamae.data.tokenizer import WordTokenizer, words
 
 # array -> (what it holds, its shape after the layout axis; "S" is the image size)
@@ -57,9 +58,10 @@ def make_layouts(task: str, count: int, seed: int, image_size: int, randomizatio
     return {key: np.stack(values) for key, values in rows.items()}
 
 
-def write_layouts(path: Path, arrays: dict, task: str, overwrite: bool = False) -> None:
+def write_layouts(path: Path, arrays: dict, task: str, randomization: float, overwrite: bool = False) -> None:
+    """LAYOUT_ARRAYS plus where they come from (`task`, `randomization`), atomically."""
     with atomic_file(Path(path), overwrite=overwrite) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, task=np.array(task), **arrays)
+        np.savez_compressed(f, task=np.array(task), randomization=np.array(randomization), **arrays)
 
 
 @dataclass
@@ -119,8 +121,24 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
     )
 
 
+IMAGE_SIZE = Setting("scale.data.image_size", int, "camera image side in pixels")
+
+
+def randomization_setting(block: str) -> dict[str, Setting]:
+    """--randomization: the split's, as `pamae collect` reads it (its block in the config)."""
+    return {
+        "--randomization": Setting(f"{block}.randomization", float, "task randomization factor in (0, 1]")
+    }
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_config_arguments(parser)
+    add_config_arguments(parser, randomization_setting("scale.data<.pretrain>"))
+    parser.add_argument(
+        "--split",
+        choices=tuple(SPLITS),
+        default="demos",
+        help="whose scenes: the randomization of the config's demo split (default demos)",
+    )
     parser.add_argument("--task", required=True, help="a task id (pamae.tasks)")
     parser.add_argument("--count", type=int, required=True, help="how many layouts (episode seeds)")
     parser.add_argument("--seed", type=int, required=True, help="the first episode seed")
@@ -129,13 +147,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    config, _ = step_config(args)
+    config, split = step_config(args, randomization_setting(SPLITS[args.split]))
     if args.count < 1:
         raise ValueError(f"--count must be positive, got {args.count}")
     if args.out.exists() and not args.overwrite:
         raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
-    data = config["scales"][config["scale"]]["data"]
-    size, randomization = int(data["image_size"]), float(data["randomization"])
+    size, randomization = lookup(config, IMAGE_SIZE, args.config), split["randomization"]
     arrays = make_layouts(args.task, args.count, args.seed, size, randomization)
-    write_layouts(args.out, arrays, args.task, overwrite=args.overwrite)
+    write_layouts(args.out, arrays, args.task, randomization, overwrite=args.overwrite)
     print(f"{args.count} layouts of {args.task} ({size} px, randomization {randomization}) -> {args.out}")
