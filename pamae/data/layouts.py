@@ -4,10 +4,10 @@ A layout is what a policy sees before the arm moves (both cameras, the instructi
 state) and the grounding target of that scene (`PamaeTask.grounding_target`: where the
 instruction's object is and where it goes). It costs one reset and one render, no scripted
 demonstration (about 150 a second here), so a backbone can be taught to find the named object on
-thousands of scenes while it learns to act from a few dozen demos: `pamae train --stage pretrain
---layouts FILE` co-trains a grounded backbone's head on them (a study: docs/protocol.md, "Teaching
-the binding on rendered layouts"). The file is one compressed .npz (`LAYOUT_ARRAYS`), written
-atomically.
+thousands of scenes while it learns to act from a few dozen demos: `pamae train --layouts FILE`
+co-trains a grounded backbone's head on them, in either stage (a study: docs/protocol.md, "Teaching
+the binding on rendered layouts"). The file is one compressed .npz (`LAYOUT_ARRAYS`, plus the task
+and the randomization), written atomically.
 """
 
 from __future__ import annotations
