@@ -42,6 +42,8 @@ PAIRS = [  # (arm, reference), E = 8 and E = 2 each against the same re-planning
     ("cotrain1k_e2+cotrain1k_s1_e2", "grounded_e2+grounded_s1_e2"),
     # the co-trained seed-0 policy fully fine-tuned (6000 steps, no layouts) against itself before
     ("ft_cotrain_e2", "cotrain_e2"),
+    # the protocol's two stages on T.C. alone (pretraining split, then the 60-demo store): co-trained vs pi0
+    ("twostage_cotrain_e8", "twostage_base_e8"), ("twostage_cotrain_e2", "twostage_base_e2"),
 ]  # fmt: skip
 
 if __name__ == "__main__":

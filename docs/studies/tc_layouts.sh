@@ -94,3 +94,43 @@ name=ft_cotrain_s0
     --method pi0_grounded --task table_cleaning --seed 0 --trials 50 --execute 2 --out eval_${name}_e2.parquet \
     --routing-out eval_${name}_e2.routing.parquet > eval_${name}_e2.log 2>&1
 echo $name done $(date)
+
+# ---- the protocol's two stages on T.C. alone (in /work/lstudy/proto; prep5.sh, then run5.sh base & run5.sh cotrain side by side)
+# ---- prep5.sh: the pretraining split's T.C. store, rendered, its env-state file, 1000 layouts at its randomization
+set -euo pipefail
+cd /work/lstudy/proto
+P=/work/main/.venv/bin; G=/work/gstudy
+[ -d pre_demos ] || $P/pamae collect --config $G/cfg.yaml --scale cpu --task table_cleaning --split pretrain --out pre_demos
+[ -d pre_rendered ] || $P/pamae render --config $G/cfg.yaml --scale cpu --demos pre_demos --out pre_rendered
+[ -f pre_envstate.parquet ] || $P/pamae env-state --config $G/cfg.yaml --scale cpu --demos pre_demos --out pre_envstate.parquet
+[ -f pre_layouts1k.npz ] || $P/pamae layouts --config $G/cfg.yaml --scale cpu --split pretrain --task table_cleaning --count 1000 --seed 300000 --out pre_layouts1k.npz
+touch prep.done
+
+# ---- run5.sh (in /work/lstudy/proto)
+# the protocol's two stages on Table-Cleaning alone: pretrain on the pretraining split's 60 demos (randomization 1.0,
+# seeds from 500000), then fully fine-tune on the 60-demo store (0.1) and eval on seed 0's 50 trial states;
+# arm base: pi0 both stages; arm cotrain: pi0_grounded co-trained on 1000 layouts of each split's randomization
+set -euo pipefail
+cd /work/lstudy/proto
+P=/work/main/.venv/bin; S=/work/main/docs/studies; G=/work/gstudy; L=/work/lstudy
+arm=$1
+while [ ! -f prep.done ]; do sleep 15; done
+if [ $arm = base ]; then method=pi0; pre_extra=(); ft_extra=(); else
+  method=pi0_grounded; pre_extra=(--env-state pre_envstate.parquet --layouts pre_layouts1k.npz)
+  ft_extra=(--env-state $G/envstate.parquet --layouts $L/tc_layouts1k.npz); fi
+[ -f pre_$arm/model.pt ] || $P/pamae train --stage pretrain --method $method --seed 0 --config $G/cfg.yaml --scale cpu \
+    --holdout-episodes 6 --out pre_$arm --threads 1 --demos pre_rendered "${pre_extra[@]}" > train_pre_$arm.log 2>&1
+[ -f ft_$arm/model.pt ] || $P/pamae train --stage finetune --method $method --seed 0 --config $G/cfg.yaml --scale cpu \
+    --holdout-episodes 6 --out ft_$arm --threads 1 --demos $G/rendered --labels $L/labels.parquet "${ft_extra[@]}" \
+    --init pre_$arm/model.pt > train_ft_$arm.log 2>&1
+for e in 2 8; do
+  [ -f eval_${arm}_e$e.parquet ] || $P/pamae eval --config $G/cfg.yaml --scale cpu --policy ft_$arm/model.pt --method $method \
+      --task table_cleaning --seed 0 --trials 50 --execute $e --out eval_${arm}_e$e.parquet \
+      --routing-out eval_${arm}_e$e.routing.parquet > eval_${arm}_e$e.log 2>&1
+done
+echo $arm done $(date)
+# the pretrained head on the probe store's unseen 0.1 layouts, and the fine-tuned ones (after run5.sh)
+cd /work/lstudy/proto
+for r in pre_cotrain ft_cotrain; do
+  $P/python $S/tc_grounding_probe.py $r/model.pt $G/probe_rendered $G/probe_envstate.parquet > probe_$r.txt
+done
