@@ -23,7 +23,6 @@ from tqdm import tqdm
 from pamae.common.atomic import atomic_file
 from pamae.common.features import GROUNDING_DIM, STATE_DIM
 from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
-from pamae.data.collect import SPLITS
 from pamae.data.tokenizer import WordTokenizer, words
 
 # array -> (what it holds, its shape after the layout axis; "S" is the image size)
@@ -124,15 +123,19 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
 IMAGE_SIZE = Setting("scale.data.image_size", int, "camera image side in pixels")
 
 
-def randomization_setting(block: str) -> dict[str, Setting]:
-    """--randomization: the split's, as `pamae collect` reads it (its block in the config)."""
-    return {
-        "--randomization": Setting(f"{block}.randomization", float, "task randomization factor in (0, 1]")
-    }
+def split_randomization(block: str) -> dict[str, Setting]:
+    """--randomization of the split whose config block is `block`, as `pamae collect` reads it.
+    Imported here, not at the top: pamae.data.collect pulls in robosuite, which the training runs
+    that read layouts files (`read_layouts`) need not load."""
+    from pamae.data.collect import split_settings
+
+    return {"--randomization": split_settings(block)["--randomization"]}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_config_arguments(parser, randomization_setting("scale.data<.pretrain>"))
+    from pamae.data.collect import SPLITS
+
+    add_config_arguments(parser, split_randomization("scale.data<.pretrain>"))
     parser.add_argument(
         "--split",
         choices=tuple(SPLITS),
@@ -147,7 +150,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    config, split = step_config(args, randomization_setting(SPLITS[args.split]))
+    from pamae.data.collect import SPLITS
+
+    config, split = step_config(args, split_randomization(SPLITS[args.split]))
     if args.count < 1:
         raise ValueError(f"--count must be positive, got {args.count}")
     if args.out.exists() and not args.overwrite:

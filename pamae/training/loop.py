@@ -233,7 +233,7 @@ def train_run(
             "settings": settings,
         }
 
-    extra = (*auxiliary_term_names(setup.model), *(("ground_layouts",) if setup.layouts is not None else ()))
+    extra = auxiliary_term_names(setup.model, with_layouts=setup.layouts is not None)
     log = LossLog(work / "losses.csv", start, extra) if world.main else None
     val_log = ValidationLog(work / "validation.csv", start) if world.main else None
 

@@ -36,9 +36,14 @@ AUXILIARY_HEADS = (
 )
 
 
-def auxiliary_term_names(model: VLA) -> tuple[str, ...]:
-    """The logged terms of the backbone's auxiliary heads (losses.csv's extra columns)."""
-    return tuple(term for term, name, _ in AUXILIARY_HEADS if getattr(model.backbone, name) is not None)
+LAYOUTS_TERM = "ground_layouts"  # the grounding loss on the --layouts frames
+
+
+def auxiliary_term_names(model: VLA, with_layouts: bool = False) -> tuple[str, ...]:
+    """The logged terms of the backbone's auxiliary heads, and of the layouts co-training where
+    the run has it (losses.csv's extra columns)."""
+    heads = tuple(term for term, name, _ in AUXILIARY_HEADS if getattr(model.backbone, name) is not None)
+    return (*heads, LAYOUTS_TERM) if with_layouts else heads
 
 
 def add_auxiliary_terms(
@@ -66,15 +71,15 @@ def add_layouts_term(
     model: VLA, normalizer: Normalizer, batch: dict, total: torch.Tensor, terms: dict
 ) -> torch.Tensor:
     """total + the grounding loss on the batch's rendered first frames (--layouts: co-training, so
-    the demos do not overwrite the binding the scenes teach), logged as "ground_layouts"; a batch
+    the demos do not overwrite the binding the scenes teach), logged as LAYOUTS_TERM; a batch
     without layouts is returned as it is."""
     if "layouts" not in batch:
         return total
     layouts = batch["layouts"]
     state = normalizer.normalize("state", layouts["state"])
     context, mask = model.encode(layouts["images"], layouts["tokens"], state)
-    terms["ground_layouts"] = model.backbone.grounding.loss(context, mask, layouts["grounding"])
-    return total + model.backbone.grounding_weight * terms["ground_layouts"]
+    terms[LAYOUTS_TERM] = model.backbone.grounding.loss(context, mask, layouts["grounding"])
+    return total + model.backbone.grounding_weight * terms[LAYOUTS_TERM]
 
 
 def pretrain_loss(
