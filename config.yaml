@@ -33,7 +33,8 @@ scales:
       max_attempts_factor: 3
       image_size: 32
       randomization: 1.0
-      pretrain: {demos_per_task: 2, demo_seed_start: 500000, randomization: 1.0}
+      layouts: {count: 4, seed_start: 300000}
+      pretrain: {demos_per_task: 2, demo_seed_start: 500000, randomization: 1.0, layouts: {count: 16, seed_start: 700000}}
     model:
       width: 32
       heads: 2
@@ -76,7 +77,15 @@ scales:
       # pretraining reads its own, disjoint and broader split (other seeds, the full task ranges):
       # pretrained on the fine-tuning demos themselves, fine-tuning had nothing left to learn and
       # every method stayed the pretrained model (docs/protocol.md)
-      pretrain: {demos_per_task: 60, demo_seed_start: 500000, randomization: 1.0}
+      pretrain: {demos_per_task: 60, demo_seed_start: 500000, randomization: 1.0, layouts: {count: 1000, seed_start: 700000}}
+      # the first frames of 1000 more scenes per task and split (`pamae layouts`, no demo: 7 s a
+      # task), which every backbone's grounding head co-trains on in the stage reading that split
+      # (model_common.grounding_weight): on Table-Cleaning's 60 demos alone the head found the
+      # named object on 12 of 40 unseen scenes; co-trained on layouts, 40 of 40, and the protocol's
+      # two stages on that task alone solved 7 of 50 trials at E = 8 and 14 at E = 2, against
+      # pi0's 2 and 0 (docs/protocol.md, "Teaching the binding on rendered layouts"); 1000 did
+      # as well as 8000. Seeds disjoint from the demos' and the trials'
+      layouts: {count: 1000, seed_start: 300000}
     model:
       width: 64
       heads: 4
@@ -126,7 +135,8 @@ scales:
       max_attempts_factor: 2
       image_size: 256
       randomization: 1.0
-      pretrain: {demos_per_task: 200, demo_seed_start: 500000, randomization: 1.0}
+      layouts: {count: 1000, seed_start: 300000}
+      pretrain: {demos_per_task: 200, demo_seed_start: 500000, randomization: 1.0, layouts: {count: 1000, seed_start: 700000}}
     model:
       width: 256
       heads: 8
@@ -165,6 +175,13 @@ model_common:
   max_tokens: 16     # instruction words kept (padded / truncated)
   state_bins: 256    # pi05: each normalized state dim becomes one of 256 bin tokens
   flow_steps: 10
+  # every backbone (pi0 and pi0.5 alike) has a grounding head: an auxiliary objective of this
+  # weight that locates what the instruction names (PamaeTask.grounding_target, from `pamae
+  # env-state` on the demos and from the layouts), trained in both stages beside L_fm and unused
+  # at inference. The stand-in for the binding of words to objects that VLM pretraining gives the
+  # paper's backbones; it reads the simulator's object positions at training time only
+  # (docs/protocol.md, "Teaching the binding on rendered layouts"). 0: no head
+  grounding_weight: 1.0
 
 # Fine-tuning methods (paper Tables I-II). Every trained method starts from the pretrained dense
 # VLA of its backbone (`pamae train --stage pretrain --method pi0|pi05`, on the pretraining split)

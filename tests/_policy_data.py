@@ -122,12 +122,16 @@ def tiny_config(
     pretrain_steps: int = 6,
     finetune_steps: int = 6,
     checkpoint_every: int = 3,
+    grounding_weight: float = 0.0,
     **finetune: object,
 ) -> Path:
     """config.yaml with its smoke scale shrunk further, for training tests; `finetune` sets more
-    keys of train.finetune (e.g. backbone="frozen", ema_decay=0.5)."""
+    keys of train.finetune (e.g. backbone="frozen", ema_decay=0.5). The recipe's grounding head
+    (model_common.grounding_weight) is off unless `grounding_weight` says, so a test needs no
+    env-state files unless it is about them."""
     config = yaml.safe_load(Path(DEFAULT_CONFIG).read_text())
     config["scale"] = "smoke"
+    config["model_common"]["grounding_weight"] = grounding_weight
     train = config["scales"]["smoke"]["train"]
     train["pretrain"].update(steps=pretrain_steps, batch_size=4, warmup_steps=1)
     train["finetune"].update(steps=finetune_steps, batch_size=4, warmup_steps=1, **finetune)

@@ -12,9 +12,13 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def dry_run(tmp_path: Path, *targets: str) -> str:
+def dry_run(tmp_path: Path, *targets: str, override: str = "") -> str:
+    """A dry run of the smoke DAG; `override`: YAML merged over config.yaml (--configfile)."""
     command = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO_ROOT / "Snakefile")]
     command += ["--directory", str(tmp_path), "--cores", "1", "-n", "-p", *targets, "--config", "scale=smoke"]
+    if override:
+        (tmp_path / "override.yaml").write_text(override)
+        command += ["--configfile", str(REPO_ROOT / "config.yaml"), str(tmp_path / "override.yaml")]
     result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     return result.stdout
@@ -35,7 +39,11 @@ def test_the_studies_run_the_workflows_command_lines(tmp_path):
         s for s in train if "--method pi0_privileged " in s or "--method pamae_pi0_privileged " in s
     ]
     assert len(privileged) == 3 and all("--env-state results/smoke/env_state/" in s for s in privileged)
-    assert not any("--env-state" in s for s in train if s not in privileged)
+    # every backbone has the recipe's grounding head: each training reads its split's targets and layouts
+    for shell in train:
+        split = "pretrain_demos" if "--stage pretrain" in shell else "demos"
+        assert f"--env-state results/smoke/env_state/{split}/" in shell
+        assert f"--layouts results/smoke/layouts/{split}/" in shell
     study = [s for s in train if "diagnostics/pi05_steps" in s]
     assert len(study) == 10
     assert all("--config results/smoke/diagnostics/pi05_steps6000/config.yaml" in s for s in study)
@@ -46,5 +54,13 @@ def test_the_studies_run_the_workflows_command_lines(tmp_path):
 
 def test_all_runs_no_study(tmp_path):
     out = dry_run(tmp_path, "all")
-    assert not re.search(r"^(env_state|pretrain_privileged|finetune_diagnostic|pi05_\w+)\s+\d+$", out, re.M)
+    assert not re.search(r"^(pretrain_privileged|finetune_diagnostic|pi05_\w+)\s+\d+$", out, re.M)
     assert "privileged" not in "\n".join(shells(out, "pamae "))
+
+
+def test_without_the_grounding_head_training_reads_no_env_state(tmp_path):
+    """model_common.grounding_weight 0: the protocol's trainings read the stores and labels only."""
+    out = dry_run(tmp_path, "all", override="model_common: {grounding_weight: 0.0}\n")
+    counts = dict(re.findall(r"^(\w+)\s+(\d+)$", out, re.M))
+    assert "env_state" not in counts and "layouts" not in counts
+    assert not any("--env-state" in s or "--layouts" in s for s in shells(out, "pamae train "))

@@ -240,7 +240,7 @@ def test_a_pretraining_starts_its_backbone_from_another_checkpoints(tmp_path, mo
     other = {**original, "vocab": [*original["vocab"], "zebra"]}
     other.pop("digests"), other.pop("format")
     save_checkpoint(tmp_path / "other_vocab.pt", other)
-    with pytest.raises(CheckpointError, match=r"only in the file: \['zebra'\]; only in the stores: \[\]"):
+    with pytest.raises(CheckpointError, match=r"only in the file: \['zebra'\]; only in this run's: \[\]"):
         run_train(
             config,
             "pretrain",

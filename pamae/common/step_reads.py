@@ -43,6 +43,8 @@ STEP_READS: dict[str, tuple[str, ...]] = {
         "scale.data.max_attempts_factor",
     ),
     "render": ("scale.data.image_size",),
+    # the first frames of the split's layouts seeds, at its randomization and the image size
+    "layouts": ("{split}.layouts", "{split}.randomization", "scale.data.image_size"),
     "label": ("phase_labels",),
     "data_summary": (),
     "contact_sheet": (),

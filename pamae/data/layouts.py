@@ -65,10 +65,11 @@ def write_layouts(path: Path, arrays: dict, task: str, randomization: float, ove
 
 @dataclass
 class Layouts:
-    """A layouts file read for training: images (N, 2, S, S, 3) uint8 in the store's camera order,
-    token ids (N, max_tokens), state (N, STATE_DIM), grounding targets (N, GROUNDING_DIM)."""
+    """Layouts files read for training: images (N, 2, S, S, 3) uint8 in the store's camera order,
+    token ids (N, max_tokens), state (N, STATE_DIM), grounding targets (N, GROUNDING_DIM); `tasks`:
+    the task of each file, in order."""
 
-    task: str
+    tasks: tuple[str, ...]
     images: torch.Tensor
     tokens: torch.Tensor
     state: torch.Tensor
@@ -112,7 +113,7 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
             "make the layouts from the task the stores are of"
         )
     return Layouts(
-        str(arrays.get("task", "")),
+        (str(arrays.get("task", "")),),
         torch.from_numpy(np.stack([arrays["agentview"], arrays["wrist"]], axis=1)),
         torch.stack([tokenizer.encode(str(text), max_tokens) for text in arrays["instructions"]]),
         torch.from_numpy(arrays["state"].astype(np.float32)),
@@ -120,31 +121,65 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
     )
 
 
+LAYOUT_TENSORS = ("images", "tokens", "state", "grounding")  # Layouts' per-layout tensors
+
+
+def layouts_instructions(paths: list[Path] | None) -> list[str]:
+    """The instructions of layouts files (none for None), for a pretraining vocabulary: the
+    layouts are training data, and a few demos need not use every word a task's instructions can."""
+    texts: list[str] = []
+    for path in paths or []:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"layouts file {path} does not exist; run `pamae layouts`")
+        with np.load(path, allow_pickle=False) as data:
+            if "instructions" not in data:
+                raise ValueError(f"{path}: no array 'instructions'; rerun `pamae layouts`")
+            texts += [str(text) for text in data["instructions"]]
+    return texts
+
+
+def read_layouts_files(
+    paths: list[Path], tokenizer: WordTokenizer, max_tokens: int, image_size: int
+) -> Layouts:
+    """Several files of `pamae layouts` (one per task, as `pamae train --layouts` takes them), each
+    checked by `read_layouts`, as one set."""
+    parts = [read_layouts(path, tokenizer, max_tokens, image_size) for path in paths]
+    if not parts:
+        raise ValueError("no layouts files given")
+    return Layouts(
+        tuple(task for part in parts for task in part.tasks),
+        *(torch.cat([getattr(part, key) for part in parts]) for key in LAYOUT_TENSORS),
+    )
+
+
 IMAGE_SIZE = Setting("scale.data.image_size", int, "camera image side in pixels")
 
 
-def split_randomization(block: str) -> dict[str, Setting]:
-    """--randomization of the split whose config block is `block`, as `pamae collect` reads it.
-    Imported here, not at the top: pamae.data.collect pulls in robosuite, which the training runs
-    that read layouts files (`read_layouts`) need not load."""
-    from pamae.data.collect import split_settings
+def split_settings(block: str) -> dict[str, Setting]:
+    """The layouts settings of the demo split whose config block is `block`: how many and from which
+    episode seed (`<block>.layouts`), and that split's --randomization, as `pamae collect` reads it.
+    pamae.data.collect is imported here, not at the top: it pulls in robosuite, which the training
+    runs that read layouts files (`read_layouts`) need not load."""
+    from pamae.data.collect import split_settings as demo_settings
 
-    return {"--randomization": split_settings(block)["--randomization"]}
+    return {
+        "--count": Setting(f"{block}.layouts.count", int, "how many layouts (episode seeds)"),
+        "--seed": Setting(f"{block}.layouts.seed_start", int, "the first episode seed"),
+        "--randomization": demo_settings(block)["--randomization"],
+    }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pamae.data.collect import SPLITS
 
-    add_config_arguments(parser, split_randomization("scale.data<.pretrain>"))
+    add_config_arguments(parser, split_settings("scale.data<.pretrain>"))
     parser.add_argument(
         "--split",
         choices=tuple(SPLITS),
         default="demos",
-        help="whose scenes: the randomization of the config's demo split (default demos)",
+        help="whose scenes: the layouts block and randomization of the config's demo split (default demos)",
     )
     parser.add_argument("--task", required=True, help="a task id (pamae.tasks)")
-    parser.add_argument("--count", type=int, required=True, help="how many layouts (episode seeds)")
-    parser.add_argument("--seed", type=int, required=True, help="the first episode seed")
     parser.add_argument("--out", type=Path, required=True, help=".npz file to create")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
 
@@ -152,12 +187,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> None:
     from pamae.data.collect import SPLITS
 
-    config, split = step_config(args, split_randomization(SPLITS[args.split]))
-    if args.count < 1:
-        raise ValueError(f"--count must be positive, got {args.count}")
+    config, split = step_config(args, split_settings(SPLITS[args.split]))
+    if split["count"] < 1:
+        raise ValueError(f"--count must be positive, got {split['count']}")
     if args.out.exists() and not args.overwrite:
         raise FileExistsError(f"{args.out} already exists; pass --overwrite to replace it")
     size, randomization = lookup(config, IMAGE_SIZE, args.config), split["randomization"]
-    arrays = make_layouts(args.task, args.count, args.seed, size, randomization)
+    arrays = make_layouts(args.task, split["count"], split["seed"], size, randomization)
     write_layouts(args.out, arrays, args.task, randomization, overwrite=args.overwrite)
-    print(f"{args.count} layouts of {args.task} ({size} px, randomization {randomization}) -> {args.out}")
+    print(f"{split['count']} layouts of {args.task} ({size} px, randomization {randomization}) -> {args.out}")

@@ -20,7 +20,7 @@ from torch import nn
 
 from pamae.common.features import GROUNDING_DIM
 from pamae.models.layers import MLP, Attention, Block, RMSNorm
-from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM, ModelConfig, variant_of
+from pamae.models.model_config import ENV_STATE_DIM, STATE_DIM, ModelConfig, grounding_weight_of, variant_of
 from pamae.models.normalize import discretize
 
 NUM_CAMERAS = 2  # agentview, wrist
@@ -179,8 +179,8 @@ class Backbone(nn.Module):
         self.slot_embed = nn.Parameter(torch.randn(n_tokens, d) * 0.02)
         self.blocks = nn.ModuleList(Block(d, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.backbone_layers))
         self.norm = RMSNorm(d)
-        self.grounding_weight = design.grounding_weight
-        self.grounding = GroundingHead(d, cfg.heads) if design.grounding_weight > 0 else None
+        self.grounding_weight = grounding_weight_of(design, cfg)
+        self.grounding = GroundingHead(d, cfg.heads) if self.grounding_weight > 0 else None
         self.pointing_weight = design.pointing_weight
         self.pointing = PointingHead(d, cfg.heads) if design.pointing_weight > 0 else None
 

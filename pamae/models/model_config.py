@@ -28,9 +28,9 @@ class Variant:
     state_norm, action_norm: "zscore" or "quantile" (pamae.models.normalize);
     privileged: one more prefix token from the simulator's object state (a diagnostic of how
         perception-bound a scale is; never a reported method);
-    grounding_weight: > 0 adds the grounding auxiliary objective with this weight: a head on the
-        context locates what the instruction names (`PamaeTask.grounding_target`, from the
-        `pamae env-state` files), trained beside L_fm and unused at inference (a study);
+    grounding_weight: > 0 adds the grounding auxiliary objective with this weight whatever the
+        recipe says (pi0_grounded, the study's variant); 0: the recipe's
+        `model_common.grounding_weight` (`grounding_weight_of`);
     pointing_weight: > 0 adds the pointing objective with this weight: a head given a thing's
         name (its word embeddings) locates it in h_t, for every thing the task's instructions
         can name (`PamaeTask.pointing_targets`), unused at inference (a study).
@@ -43,11 +43,6 @@ class Variant:
     privileged: bool = False
     grounding_weight: float = 0.0
     pointing_weight: float = 0.0
-
-    @property
-    def reads_env_state(self) -> bool:
-        """Whether training reads `pamae env-state` files (inference reads them only if privileged)."""
-        return self.privileged or self.grounding_weight > 0 or self.pointing_weight > 0
 
 
 VARIANTS: dict[str, Variant] = {
@@ -72,6 +67,19 @@ def variant_of(backbone: str) -> Variant:
     return lookup(VARIANTS, backbone, "backbone")
 
 
+def grounding_weight_of(design: Variant, cfg: ModelConfig) -> float:
+    """The weight of the grounding objective a backbone trains with: its variant's where it sets
+    one, else the recipe's (every reported backbone learns to locate what the instruction names:
+    docs/protocol.md, "Teaching the binding on rendered layouts")."""
+    return design.grounding_weight or cfg.grounding_weight
+
+
+def reads_env_state(design: Variant, cfg: ModelConfig) -> bool:
+    """Whether training reads `pamae env-state` files: the object state of a privileged variant,
+    the targets of a grounding or pointing head (inference reads them only if privileged)."""
+    return design.privileged or grounding_weight_of(design, cfg) > 0 or design.pointing_weight > 0
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     width: int
@@ -86,6 +94,8 @@ class ModelConfig:
     max_tokens: int
     state_bins: int
     flow_steps: int
+    # > 0: every backbone has a grounding head, trained with this weight and unused at inference
+    grounding_weight: float = 0.0
 
     @classmethod
     def from_config(cls, config: dict, scale: str) -> ModelConfig:

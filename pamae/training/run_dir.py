@@ -53,6 +53,11 @@ def code_digest() -> str:
     return digest.hexdigest()[:16]
 
 
+def digests(value: Path | list[Path]) -> str | list[str]:
+    """file_digest of one file, or of each of several."""
+    return [file_digest(p) for p in value] if isinstance(value, list) else file_digest(value)
+
+
 OPTIONAL_FILES = ("init_backbone", "layouts")  # recorded only when given: other runs' settings stay
 
 
@@ -76,7 +81,7 @@ def run_settings(
             else {}
         ),
         "init": file_digest(args.init) if args.init else "",
-        **{key: file_digest(getattr(args, key)) for key in OPTIONAL_FILES if getattr(args, key, None)},
+        **{key: digests(getattr(args, key)) for key in OPTIONAL_FILES if getattr(args, key, None)},
         "live_context": bool(args.live_context),
         "code": code_digest(),
     }

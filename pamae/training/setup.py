@@ -14,11 +14,11 @@ from tqdm import tqdm
 
 from pamae.common.features import POINTING_MAX
 from pamae.data.dataset import DemoData, FrameDataset, PairDataset, source_fingerprint
-from pamae.data.layouts import Layouts, read_layouts
+from pamae.data.layouts import Layouts, layouts_instructions, read_layouts_files
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import CheckpointError, check_finished, load_checkpoint
 from pamae.models.methods import MethodConfig
-from pamae.models.model_config import ModelConfig, variant_of
+from pamae.models.model_config import ModelConfig, reads_env_state, variant_of
 from pamae.models.normalize import Normalizer
 from pamae.models.vla import VLA, fit_phi_standardization, load_pretrained
 from pamae.training.context import (
@@ -35,10 +35,10 @@ from pamae.training.streams import stream_seed
 from pamae.training.validation import ValidationSet
 
 
-def env_state_files(args: argparse.Namespace, method: MethodConfig) -> list[Path] | None:
+def env_state_files(args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig) -> list[Path] | None:
     """--env-state files for a backbone that reads them (privileged, grounded; one per --demos
     store), else None."""
-    if not variant_of(method.backbone).reads_env_state:
+    if not reads_env_state(variant_of(method.backbone), cfg):
         return None
     files = getattr(args, "env_state", None)
     if not files or len(files) != len(args.demos):
@@ -104,11 +104,12 @@ class Setup:
 def setup_pretrain(
     args: argparse.Namespace, method: MethodConfig, cfg: ModelConfig, holdout: int, device: torch.device
 ) -> Setup:
-    """Fresh backbone + dense expert; vocabulary, normalizer and T95 fitted on the training
-    episodes of these demos."""
-    data = DemoData(args.demos, args.labels, load_images=True, env_state_files=env_state_files(args, method))
+    """Fresh backbone + dense expert; normalizer and T95 fitted on the training episodes of these
+    demos, the vocabulary on their instructions and those of the --layouts files."""
+    env_files = env_state_files(args, method, cfg)
+    data = DemoData(args.demos, args.labels, load_images=True, env_state_files=env_files)
     held = data.holdout(holdout)
-    tokenizer = WordTokenizer.build(data.instructions)
+    tokenizer = WordTokenizer.build(data.instructions + layouts_instructions(getattr(args, "layouts", None)))
     train_frames = data.frames_of(~held)
     design = variant_of(method.backbone)
     normalizer = Normalizer.fit(
@@ -156,11 +157,12 @@ def attach_layouts(args: argparse.Namespace, setup: Setup, cfg: ModelConfig) -> 
     backbone = setup.model.backbone
     if backbone.grounding is None:
         raise ValueError(
-            f"--layouts co-trains a grounding head; backbone {backbone.variant!r} has none (pi0_grounded has)"
+            f"--layouts co-trains a grounding head; backbone {backbone.variant!r} has none "
+            "(model_common.grounding_weight is 0)"
         )
     if not next(backbone.parameters()).requires_grad:
         raise ValueError("--layouts trains the backbone, which `backbone: frozen` keeps fixed")
-    setup.layouts = read_layouts(args.layouts, setup.tokenizer, cfg.max_tokens, setup.image_size)
+    setup.layouts = read_layouts_files(args.layouts, setup.tokenizer, cfg.max_tokens, setup.image_size)
 
 
 def start_backbone(model: VLA, tokenizer: WordTokenizer, cfg: ModelConfig, path: Path) -> None:
@@ -178,8 +180,8 @@ def start_backbone(model: VLA, tokenizer: WordTokenizer, cfg: ModelConfig, path:
     if init.get("vocab") != tokenizer.vocab:
         theirs, ours = set(init.get("vocab", [])), set(tokenizer.vocab)
         raise CheckpointError(
-            f"{where}: its vocabulary differs from the one built from --demos (only in the file: "
-            f"{sorted(theirs - ours)}; only in the stores: {sorted(ours - theirs)})"
+            f"{where}: its vocabulary differs from the one built from --demos and --layouts (only in "
+            f"the file: {sorted(theirs - ours)}; only in this run's: {sorted(ours - theirs)})"
         )
     weights = {k.removeprefix("backbone."): v for k, v in init["model"].items() if k.startswith("backbone.")}
     model.backbone.load_state_dict(weights)
@@ -230,7 +232,7 @@ def setup_finetune(
     if frozen:
         model.freeze_backbone()
     model.to(device)  # the context cache below is computed on the device
-    env_files = env_state_files(args, method)
+    env_files = env_state_files(args, method, cfg)
     files = None
     if frozen and not args.live_context:
         cache_dir = args.context_cache or Path(args.init).parent / "context_cache"

@@ -14,9 +14,10 @@ checkpoint_every steps, for --resume) and model.pt (written once, at the end: th
 `--init-backbone CKPT` starts a pretraining's backbone (and its auxiliary heads) from another
 checkpoint's, of the same variant, sizes and vocabulary (a study: a backbone taught to locate
 things on rendered layouts, docs/protocol.md); everything else starts as in any pretraining.
-`--layouts FILE` (a grounded backbone, either stage) adds, at every step, the grounding loss on
-batch_size first frames drawn from a `pamae layouts` file (seeded per step), beside the demos' terms;
-logged as `ground_layouts`.
+`--layouts FILE...` (a backbone with a grounding head, either stage: every backbone when
+model_common.grounding_weight > 0, as in the workflow) adds, at every step, the grounding loss on
+batch_size first frames drawn from `pamae layouts` files (one per task; seeded per step), beside
+the demos' terms; logged as `ground_layouts`.
 
 Held-out episodes: the last --holdout-episodes episodes of every store (default
 scales.<S>.train.validation_episodes) are never trained on, nor used to fit the normalizer,
@@ -92,8 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--layouts",
         type=Path,
+        nargs="+",
         default=None,
-        help="`pamae layouts` file whose first frames co-train the grounding head (pi0_grounded)",
+        help="`pamae layouts` files (one per task) whose first frames co-train the grounding head",
     )
     parser.add_argument(
         "--holdout-episodes",
@@ -130,7 +132,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_arguments(parser)
 
 
-SINGLE_FILES = ("--init", "--init-backbone", "--layouts")
+SINGLE_FILES = ("--init", "--init-backbone")
 
 
 def check_paths(args: argparse.Namespace) -> None:
@@ -139,7 +141,8 @@ def check_paths(args: argparse.Namespace) -> None:
     for store in args.demos:
         existing_dir(store, "--demos")
     singles = [(flag, [getattr(args, flag[2:].replace("-", "_"), None)]) for flag in SINGLE_FILES]
-    for flag, files in (("--labels", args.labels), ("--env-state", args.env_state), *singles):
+    multiple = (("--labels", args.labels), ("--env-state", args.env_state), ("--layouts", args.layouts))
+    for flag, files in (*multiple, *singles):
         for path in files or []:
             if path is not None:
                 existing_file(path, flag)

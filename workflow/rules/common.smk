@@ -22,7 +22,7 @@ from pamae.cli import COMMANDS  # noqa: E402
 from pamae.common.code_inputs import code_inputs  # noqa: E402
 from pamae.common.config import ConfigError, validate_config  # noqa: E402
 from pamae.common.step_reads import settings_for  # noqa: E402
-from pamae.models.model_config import VARIANTS  # noqa: E402
+from pamae.models.model_config import VARIANTS, ModelConfig, grounding_weight_of, reads_env_state, variant_of  # noqa: E402
 
 try:  # also fills in the schema's defaults: every default lives there
     validate_config(config, source="config (config.yaml + --config)")
@@ -139,15 +139,47 @@ def split_name(wildcards):
     return split
 
 
-# ----- the diagnostic studies (diagnostics.smk) -----
+# What a training reads beside the stores: a backbone with a grounding head
+# (model_common.grounding_weight > 0: every backbone) or privileged object state reads the
+# split's `pamae env-state` files, and a grounding head co-trains on the split's layouts where
+# scales.<S>.data[.pretrain].layouts is set (docs/protocol.md, "Teaching the binding on rendered
+# layouts").
+MODEL_CFG = ModelConfig.from_config(config, SCALE)
+
+
+def split_block(split):
+    """The config block of a demo split (demos | pretrain_demos)."""
+    return SCALE_CFG["data"] if split == "demos" else SCALE_CFG["data"].get("pretrain") or {}
 
 
 def env_state_files(split):
     return expand(f"{RESULTS}/env_state/{split}/{{task}}.parquet", task=TASKS)
 
 
+def layouts_files(split):
+    return expand(f"{RESULTS}/layouts/{split}/{{task}}.npz", task=TASKS)
+
+
+def training_inputs(split, backbone):
+    """The env_state and layouts inputs of a training of `backbone` on the demo split `split`
+    (empty lists where it reads none), for `unpack`."""
+    design = variant_of(backbone)
+    grounded = grounding_weight_of(design, MODEL_CFG) > 0 and split_block(split).get("layouts")
+    return {
+        "env_state": env_state_files(split) if reads_env_state(design, MODEL_CFG) else [],
+        "layouts": layouts_files(split) if grounded else [],
+    }
+
+
 def env_state_flag(wildcards, input):
     return f"--env-state {' '.join(input.env_state)}" if input.get("env_state") else ""
+
+
+def layouts_flag(wildcards, input):
+    return f"--layouts {' '.join(input.layouts)}" if input.get("layouts") else ""
+
+
+# ----- the diagnostic studies (diagnostics.smk) -----
 
 
 def pi05_config_text(wildcards):

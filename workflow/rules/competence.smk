@@ -10,6 +10,7 @@ rule competence:
 
 rule ladder_finetune:
     input:
+        unpack(lambda w: training_inputs("demos", backbone_of(w.method))),
         pretrained=lambda w: f"{RESULTS}/pretrain/{backbone_of(w.method)}",
         demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
@@ -24,7 +25,8 @@ rule ladder_finetune:
         config=lambda w: f"{PARTIAL}/competence/{w.steps}/{w.method}-seed{w.seed}.yaml",
         scale=SCALE,
         settings=lambda w: reads("ladder_finetune", method=w.method),  # the steps are the wildcard's
-        env_state="",
+        env_state=env_state_flag,
+        layouts=layouts_flag,
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/competence/{w.steps}/finetune/{w.method}/seed{w.seed}",

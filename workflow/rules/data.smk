@@ -1,4 +1,6 @@
-# Demonstrations: collect (expert, no rendering) -> render (images) -> label (phases).
+# Demonstrations: collect (expert, no rendering) -> render (images) -> label (phases); and what
+# the grounding head trains on: env-state (the object positions of every demo frame) and layouts
+# (the first frames of more scenes, no demo).
 
 
 rule collect:
@@ -72,6 +74,56 @@ rule label:
     shell:
         "pamae label --config {params.config} --scale {params.scale} --demos {input.demos} --out {output}"
         " --overwrite > {log} 2>&1"
+
+
+rule env_state:
+    input:
+        demos=f"{RESULTS}/{{split}}/{{task}}",
+        code=task_code("env-state"),
+    output:
+        f"{RESULTS}/env_state/{{split}}/{{task}}.parquet",
+    wildcard_constraints:
+        split="demos|pretrain_demos",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        settings=reads("env_state"),
+    log:
+        f"{RESULTS}/logs/env_state/{{split}}/{{task}}.log",
+    conda:
+        CONDA_ENV
+    benchmark:
+        f"{RESULTS}/benchmarks/env_state/{{split}}/{{task}}.tsv"
+    resources:
+        **resources_of("default"),
+    shell:
+        "pamae env-state --config {params.config} --scale {params.scale} --demos {input.demos}"
+        " --out {output} --overwrite > {log} 2>&1"
+
+
+rule layouts:
+    input:
+        task_code("layouts"),
+    output:
+        f"{RESULTS}/layouts/{{split}}/{{task}}.npz",
+    wildcard_constraints:
+        split="demos|pretrain_demos",
+    params:
+        config=RESOLVED_CONFIG,
+        scale=SCALE,
+        split=lambda w: split_name(w),  # demos | pretrain
+        settings=lambda w: reads("layouts", split=split_name(w)),
+    log:
+        f"{RESULTS}/logs/layouts/{{split}}/{{task}}.log",
+    benchmark:
+        f"{RESULTS}/benchmarks/layouts/{{split}}/{{task}}.tsv"
+    conda:
+        CONDA_ENV
+    resources:
+        **resources_of("default"),
+    shell:
+        "pamae layouts --config {params.config} --scale {params.scale} --split {params.split}"
+        " --task {wildcards.task} --out {output} --overwrite > {log} 2>&1"
 
 
 rule data_summary:

@@ -11,8 +11,6 @@ PRIVILEGED_METHODS = [m for m, e in DIAGNOSTIC_METHODS.items() if e["backbone"] 
 PI05_STUDY = ["pi0", "pi05", "pi05_zscore_actions", "pi05_state_expert", "pi05_fused_time"]
 PI05_STEPS = config.get("diagnostics", {}).get("pi05_pretrain_steps")
 PI05_ROOT = f"{RESULTS}/diagnostics/pi05_steps{{steps}}"
-# the demos split pretraining reads, whose stores' object state a privileged pretraining reads
-PRETRAIN_DEMOS = PRETRAIN_SPLIT.replace("rendered", "demos")
 
 
 rule privileged:
@@ -36,33 +34,10 @@ rule pi05_study:
         ),
 
 
-rule env_state:
-    input:
-        demos=f"{RESULTS}/{{split}}/{{task}}",
-        code=task_code("env-state"),
-    output:
-        f"{RESULTS}/env_state/{{split}}/{{task}}.parquet",
-    wildcard_constraints:
-        split="demos|pretrain_demos",
-    params:
-        config=RESOLVED_CONFIG,
-        scale=SCALE,
-        settings=reads("env_state"),
-    log:
-        f"{RESULTS}/logs/env_state/{{split}}/{{task}}.log",
-    conda:
-        CONDA_ENV
-    resources:
-        **resources_of("default"),
-    shell:
-        "pamae env-state --config {params.config} --scale {params.scale} --demos {input.demos}"
-        " --out {output} --overwrite > {log} 2>&1"
-
-
 rule pretrain_privileged:
     input:
+        unpack(lambda w: training_inputs(PRETRAIN_DEMOS, w.backbone)),
         demos=expand(f"{RESULTS}/{PRETRAIN_SPLIT}/{{task}}", task=TASKS),
-        env_state=env_state_files(PRETRAIN_DEMOS),
         code=TRAIN_CODE,
     output:
         directory(f"{RESULTS}/pretrain/{{backbone}}"),
@@ -75,6 +50,7 @@ rule pretrain_privileged:
         seed=config["seed"],
         holdout=PRETRAIN_HOLDOUT,
         env_state=env_state_flag,
+        layouts=layouts_flag,
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/pretrain/{w.backbone}",
@@ -90,10 +66,10 @@ rule pretrain_privileged:
 
 rule finetune_diagnostic:
     input:
+        unpack(lambda w: training_inputs("demos", backbone_of(w.method))),
         pretrained=lambda w: f"{RESULTS}/pretrain/{backbone_of(w.method)}",
         demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
         labels=expand(f"{RESULTS}/labels/{{task}}.parquet", task=TASKS),
-        env_state=lambda w: env_state_files("demos") if w.method in PRIVILEGED_METHODS else [],
         code=TRAIN_CODE,
     output:
         directory(f"{RESULTS}/methods/{{method}}/seed{{seed}}/train"),
@@ -104,6 +80,7 @@ rule finetune_diagnostic:
         scale=SCALE,
         settings=lambda w: reads("finetune_diagnostic", method=w.method),
         env_state=env_state_flag,
+        layouts=layouts_flag,
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PARTIAL}/finetune/{w.method}/seed{w.seed}",
@@ -138,6 +115,7 @@ rule pi05_config:
 
 rule pi05_pretrain:
     input:
+        unpack(lambda w: training_inputs(PRETRAIN_DEMOS, w.backbone)),
         config=f"{PI05_ROOT}/config.yaml",
         demos=expand(f"{RESULTS}/{PRETRAIN_SPLIT}/{{task}}", task=TASKS),
         code=TRAIN_CODE,
@@ -151,7 +129,8 @@ rule pi05_pretrain:
         settings=reads("pi05_pretrain"),
         seed=config["seed"],
         holdout=PRETRAIN_HOLDOUT,
-        env_state="",
+        env_state=env_state_flag,
+        layouts=layouts_flag,
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PI05_ROOT.format(steps=w.steps)}/partial/pretrain/{w.backbone}",
@@ -167,6 +146,7 @@ rule pi05_pretrain:
 
 rule pi05_finetune:
     input:
+        unpack(lambda w: training_inputs("demos", w.method)),
         config=f"{PI05_ROOT}/config.yaml",
         pretrained=f"{PI05_ROOT}/pretrain/{{method}}",
         demos=expand(f"{RESULTS}/rendered/{{task}}", task=TASKS),
@@ -180,7 +160,8 @@ rule pi05_finetune:
         config=lambda w, input: input.config,
         scale=SCALE,
         settings=lambda w: reads("pi05_finetune", method=w.method),
-        env_state="",
+        env_state=env_state_flag,
+        layouts=layouts_flag,
         command=TRAIN_COMMAND,
         device=DEVICE,
         work_dir=lambda w: f"{PI05_ROOT.format(steps=w.steps)}/partial/finetune/{w.method}/seed{w.seed}",

@@ -18,6 +18,7 @@ $defs:
       # DART collection: std of the Gaussian noise on the executed arm actions, while the stored
       # actions are the expert's own for the states it reaches (0: plain demos)
       dart_noise: {type: number, minimum: 0, default: 0}
+      layouts: {$ref: "#/$defs/layouts"}
       # a disjoint, broader demo split for pretraining only (absent: pretrain on the fine-tuning demos)
       pretrain:
         type: object
@@ -28,6 +29,17 @@ $defs:
           demo_seed_start: {type: integer, minimum: 0}
           randomization: {type: number, exclusiveMinimum: 0, maximum: 1}
           dart_noise: {type: number, minimum: 0, default: 0}
+          layouts: {$ref: "#/$defs/layouts"}
+  # `pamae layouts` of a demo split: the first frames of `count` episode seeds from `seed_start`
+  # per task, which the grounding head co-trains on in the stage that reads that split (absent:
+  # no layouts)
+  layouts:
+    type: object
+    additionalProperties: false
+    required: [count, seed_start]
+    properties:
+      count: {type: integer, minimum: 1}
+      seed_start: {type: integer, minimum: 0}
   scale:
     type: object
     additionalProperties: false
@@ -211,6 +223,8 @@ properties:
       max_tokens: {type: integer, minimum: 1}
       state_bins: {type: integer, minimum: 2}
       flow_steps: {type: integer, minimum: 1}
+      # > 0: every backbone has a grounding head trained with this weight (unused at inference)
+      grounding_weight: {type: number, minimum: 0, default: 0}
   methods:
     type: object
     minProperties: 1
