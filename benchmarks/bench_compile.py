@@ -4,7 +4,8 @@
         [--threads 1]
 
 One pretraining step of the scale's model (backbone + action expert on 84 px images, the loss
-`pamae train` minimizes, AdamW), on random inputs of the scale's batch size: the step's compute
+`pamae train` minimizes, with the recipe's grounding head co-trained on a batch of layouts where
+the config has it; AdamW), on random inputs of the scale's batch size: the step's compute
 is the same as full fine-tuning's, whose backbone trains too. The loss and its backward are
 either eager or one `torch.compile`d function (inductor, default mode); the optimizer step stays
 eager. Prints the compile time (the first compiled step), then frames/s of each way per round,
@@ -19,7 +20,7 @@ import statistics
 import time
 
 import torch
-from bench_models import VOCAB, identity_normalizer, inputs
+from bench_models import VOCAB, identity_normalizer, inputs, layouts_batch
 
 from pamae.common.config import load_config
 from pamae.models.methods import MethodConfig
@@ -47,6 +48,8 @@ def main() -> None:
         actions=torch.randn(batch_size, cfg.horizon, ACTION_DIM),
         action_mask=torch.ones(batch_size, cfg.horizon, dtype=torch.bool),
     )
+    if model.backbone.grounding is not None:
+        batch["layouts"] = layouts_batch(cfg, config["scales"][args.scale]["data"]["image_size"], batch_size)
     normalizer = identity_normalizer()
     optimizer = torch.optim.AdamW(model.parameters())
 

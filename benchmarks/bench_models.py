@@ -6,8 +6,10 @@
    (goal <= 1.3x), for the whole predict path (backbone + N expert calls) and for the
    action generation alone (context given).
 2. Sparse top-k dispatch / computing all M experts (PAMAE's expert heads only run when picked).
-3. Training throughput in frames/s: pretraining (backbone + dense expert on images) and
-   fine-tuning each method kind on a cached context (backbone frozen). Weights are random:
+3. Training throughput in frames/s: pretraining (backbone + dense expert on images; with the
+   recipe's grounding head, model_common.grounding_weight > 0, its loss on the frames and on a
+   batch of layouts as `pamae train --layouts` co-trains) and fine-tuning each method kind on a
+   cached context (backbone frozen; the head's loss on the frames). Weights are random:
    speed does not depend on them. Every time is the best of --repeats runs: on a shared
    machine the minimum is the least noisy estimate.
 """
@@ -20,7 +22,7 @@ import time
 import torch
 
 from pamae.common.config import load_config
-from pamae.common.features import PHI_DIM
+from pamae.common.features import GROUNDING_DIM, PHI_DIM
 from pamae.models.methods import MethodConfig
 from pamae.models.model_config import ACTION_DIM, NUM_PHASES, REPORTED_BACKBONES, STATE_DIM, ModelConfig
 from pamae.models.normalize import Normalizer
@@ -65,7 +67,15 @@ def inputs(cfg: ModelConfig, image_size: int, batch: int, seed: int = 0) -> dict
         "tokens": torch.randint(2, VOCAB, (batch, cfg.max_tokens), generator=g),
         "state": torch.randn(batch, STATE_DIM, generator=g),
         "phi": torch.rand(batch, PHI_DIM, generator=g),
+        "grounding": torch.randn(batch, GROUNDING_DIM, generator=g),  # read by a grounding head only
     }
+
+
+def layouts_batch(cfg: ModelConfig, image_size: int, batch: int) -> dict:
+    """A batch of random first frames with grounding targets, as the training loop draws them
+    from the --layouts files."""
+    x = inputs(cfg, image_size, batch, seed=1)
+    return {key: x[key] for key in ("images", "tokens", "state", "grounding")}
 
 
 def identity_normalizer() -> Normalizer:
@@ -136,6 +146,8 @@ def pretrain_rate(config: dict, scale: str, backbone: str, repeats: int) -> floa
         actions=torch.randn(b, cfg.horizon, ACTION_DIM),
         action_mask=torch.ones(b, cfg.horizon, dtype=torch.bool),
     )
+    if model.backbone.grounding is not None:
+        batch["layouts"] = layouts_batch(cfg, config["scales"][scale]["data"]["image_size"], b)
     opt = torch.optim.AdamW(model.parameters())
     norm = identity_normalizer()
 
@@ -158,6 +170,7 @@ def fake_frames(index: torch.Tensor, horizon: int, g: torch.Generator) -> dict:
         "action_mask": torch.ones(b, horizon, dtype=torch.bool),
         "phi": torch.rand(b, PHI_DIM, generator=g),
         "phase": torch.randint(0, NUM_PHASES, (b,), generator=g),
+        "grounding": torch.randn(b, GROUNDING_DIM, generator=g),
         "progress": torch.rand(b, generator=g),
         "future_progress": torch.rand(b, generator=g),
         "first_index": torch.zeros(b, dtype=torch.long),

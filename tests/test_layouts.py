@@ -11,10 +11,12 @@ import torch
 from _policy_data import INSTRUCTIONS, make_stores, run_train, tiny_config
 from test_grounding import env_state_file
 
+from pamae.common.config import DEFAULT_CONFIG, load_config
 from pamae.common.features import GROUNDING_DIM, STATE_DIM
-from pamae.data.layouts import read_layouts, write_layouts
+from pamae.data.layouts import layouts_instructions, read_layouts, read_layouts_files, write_layouts
 from pamae.data.tokenizer import WordTokenizer
 from pamae.models.checkpoint import load_checkpoint
+from pamae.models.policy import load_policy
 
 torch.set_num_threads(1)
 
@@ -132,3 +134,67 @@ def test_pamae_layouts_records_where_the_named_object_is(tmp_path):
         [*cmd, "--count", "3", "--seed", "7", "--out", str(out)], capture_output=True, text=True
     )
     assert refused.returncode != 0 and "already exists" in refused.stderr
+    # without the flags: the split's layouts block (smoke's pretraining split) and its randomization
+    subprocess.run([*cmd, "--split", "pretrain", "--out", str(tmp_path / "pre.npz")], check=True, timeout=300)
+    block = load_config(DEFAULT_CONFIG, "smoke")["scales"]["smoke"]["data"]["pretrain"]
+    with np.load(tmp_path / "pre.npz") as data:
+        start, count = block["layouts"]["seed_start"], block["layouts"]["count"]
+        assert data["seeds"].tolist() == list(range(start, start + count))
+        assert float(data["randomization"]) == block["randomization"]
+
+
+def test_several_layouts_files_are_one_set_and_their_words_join_the_vocabulary(tmp_path):
+    """One file per task, read as one set in order; a pretraining's vocabulary takes the layouts'
+    words too, so a word its few demos never use is not <unk> (read_layouts would refuse it)."""
+    tokenizer = WordTokenizer.build(INSTRUCTIONS)
+    first = synthetic_layouts(tmp_path / "a.npz", count=3)
+    second = synthetic_layouts(tmp_path / "b.npz", count=5, seed=1)
+    both = read_layouts_files([first, second], tokenizer, 8, 32)
+    one, two = (read_layouts(p, tokenizer, 8, 32) for p in (first, second))
+    assert len(both) == 8 and both.tasks == ("synthetic", "synthetic")
+    assert torch.equal(both.images, torch.cat([one.images, two.images]))
+    assert torch.equal(both.grounding[3:], two.grounding)
+    with pytest.raises(ValueError, match="no layouts files"):
+        read_layouts_files([], tokenizer, 8, 32)
+    demos, _ = make_stores(tmp_path, count=1, image_size=32)
+    config = tiny_config(tmp_path / "config.yaml", pretrain_steps=2, checkpoint_every=2)
+    env = str(env_state_file(demos[0], tmp_path / "env.parquet", 0))
+    zebra = str(
+        synthetic_layouts(tmp_path / "zebra.npz", count=4, words=("put the zebra in the purple bin",))
+    )
+    assert layouts_instructions([zebra]) == ["put the zebra in the purple bin"] * 4
+    run_train(config, "pretrain", "pi0_grounded", tmp_path / "pre", demos, None, None, "--env-state", env,
+              "--layouts", zebra, str(first))  # fmt: skip
+    vocab = load_checkpoint(tmp_path / "pre" / "model.pt")["vocab"]
+    assert "zebra" in vocab and set(WordTokenizer.build(INSTRUCTIONS).vocab) < set(vocab)
+
+
+def test_the_recipe_gives_every_backbone_the_grounding_head(tmp_path):
+    """model_common.grounding_weight > 0 (the workflow's recipe): pi0 and pi0.5 alike train the head
+    on the demos' targets and the layouts in both stages, every method kind's fine-tuning included,
+    and refuse to train without the targets; inference needs nothing more."""
+    demos, labels = make_stores(tmp_path, count=1, image_size=32)
+    config = tiny_config(
+        tmp_path / "config.yaml", pretrain_steps=2, finetune_steps=2, checkpoint_every=2, grounding_weight=0.5
+    )
+    env = str(env_state_file(demos[0], tmp_path / "env.parquet", 0))
+    layouts = str(synthetic_layouts(tmp_path / "layouts.npz"))
+    with pytest.raises(ValueError, match="backbone 'pi0' reads the object state or grounding targets"):
+        run_train(config, "pretrain", "pi0", tmp_path / "bare", demos)
+    grounded = ("--env-state", env, "--layouts", layouts)
+    for backbone in ("pi0", "pi05"):
+        run_train(config, "pretrain", backbone, tmp_path / backbone, demos, None, None, *grounded)
+        ckpt = load_checkpoint(tmp_path / backbone / "model.pt")
+        assert ckpt["model_config"]["grounding_weight"] == 0.5
+        assert "backbone.grounding.target_mean" in ckpt["model"]
+        losses = pd.read_csv(tmp_path / backbone / "losses.csv")
+        total = losses["fm"] + 0.5 * (losses["ground"] + losses["ground_layouts"])
+        np.testing.assert_allclose(losses["loss"], total, rtol=1e-4)
+    init = tmp_path / "pi0" / "model.pt"
+    run_train(config, "finetune", "pamae_pi0", tmp_path / "ft", demos, labels, init, *grounded)
+    tuned = pd.read_csv(tmp_path / "ft" / "losses.csv")
+    assert (tuned["ground"] > 0).all() and (tuned["ground_layouts"] > 0).all()
+    start, end = load_checkpoint(init)["model"], load_checkpoint(tmp_path / "ft" / "model.pt")["model"]
+    key = "backbone.grounding.query"
+    assert key in start and not torch.equal(start[key], end[key])  # the head trains in fine-tuning
+    assert not load_policy(tmp_path / "ft" / "model.pt").needs_env_state

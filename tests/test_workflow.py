@@ -266,10 +266,17 @@ LADDER = {"ladder_finetune", "ladder_evaluate", "competence_table"}
 # a change to one stage's settings -> the rules whose params change (those that read it) and
 # every rule that would rerun (those, and the ones after them); the ones before them never do
 STAGE_CHANGES = {
+    # the layouts are rendered at the image size too
     "render": (
         "scales: {smoke: {data: {image_size: 48}}}",
-        {"render"},
-        {"render", "pretrain", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
+        {"render", "layouts"},
+        {"render", "layouts", "pretrain", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
+    ),
+    # the fine-tuning split's layouts: only what fine-tunes on them, never pretraining
+    "layouts": (
+        "scales: {smoke: {data: {layouts: {count: 5}}}}",
+        {"layouts"},
+        {"layouts", "finetune", "validation_report", *AFTER_TRAINING, *LADDER},
     ),
     "label": (
         "phase_labels: {delta_g: 0.03}",
