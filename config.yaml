@@ -291,6 +291,9 @@ report:
     expert: Scripted expert
     replay: Blind replay of a demo
   # the competence ladder (reports/competence.csv): PAMAE(pi0) and pi0 also fine-tuned for these
-  # fractions of the scale's fine-tuning steps, from the same pretraining, on the first seed's
-  # trial states: does PAMAE's gain appear, and grow, as pi0 becomes competent?
-  competence_fractions: [0.25, 0.5]
+  # multiples of the scale's fine-tuning steps, from the same pretraining, on the first seed's
+  # trial states: does PAMAE's gain appear, and grow, as pi0 becomes competent? 4.0 is the level
+  # where pi0 is competent at the cpu scale (24000 steps: docs/protocol.md, "Where pi0's success
+  # curve flattens"); at `paper` it is 120000 steps a method, drop it where the scale's own budget
+  # has converged
+  competence_fractions: [0.25, 0.5, 4.0]

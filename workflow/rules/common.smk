@@ -208,5 +208,6 @@ def ladder_episodes(steps):
 
 
 def ladder_levels(wildcards, input):
-    """--level STEPS FILES... for each level, lowest first."""
-    return " ".join(f"--level {steps} {' '.join(ladder_episodes(steps))}" for steps in [*LADDER_STEPS, FULL_STEPS])
+    """--level STEPS FILES... for each level, lowest first (the last is the one the growth is measured from)."""
+    levels = sorted([*LADDER_STEPS, FULL_STEPS])
+    return " ".join(f"--level {steps} {' '.join(ladder_episodes(steps))}" for steps in levels)

@@ -1,7 +1,7 @@
 # The competence ladder (reports/competence.csv): PAMAE(pi0) and pi0 also fine-tuned for
-# report.competence_fractions of the scale's fine-tuning steps, from the workflow's own
-# pretraining, and evaluated on the first seed's trial states; the top level is the workflow's
-# own fine-tunes and evaluations. pamae competence pairs them level by level.
+# report.competence_fractions (multiples) of the scale's fine-tuning steps, from the workflow's
+# own pretraining, and evaluated on the first seed's trial states; the level of the full budget
+# is the workflow's own fine-tunes and evaluations. pamae competence pairs them level by level.
 #   snakemake -c2 competence
 rule competence:
     input:

@@ -257,12 +257,13 @@ properties:
         propertyNames: {enum: [expert, replay]}
         additionalProperties: {type: string, minLength: 1}
       # the competence ladder (workflow/rules/competence.smk): PAMAE(pi0) - pi0 also at these
-      # fractions of the scale's fine-tuning steps; none: competence.csv has the full budget alone
+      # multiples of the scale's fine-tuning steps (below 1: shorter, above: longer; 1 is the
+      # workflow's own fine-tunes); none: competence.csv has the full budget alone
       competence_fractions:
         type: array
         uniqueItems: true
         default: []
-        items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+        items: {type: number, exclusiveMinimum: 0}
   # optional: absent (or without methods), the `videos` target has nothing to make
   videos:
     type: object
