@@ -2,10 +2,12 @@
 and the config copy its shorter fine-tunes read (pamae.common.config_override)."""
 
 import argparse
+import re
 
 import pandas as pd
 import pytest
 import yaml
+from _workflow_dry_run import dry_run, shells
 
 from pamae.common.config import DEFAULT_CONFIG, REPO_ROOT
 from pamae.common.config_override import main as override_main
@@ -114,3 +116,15 @@ def test_the_config_copy_changes_one_setting_and_refuses_unknown_keys(tmp_path):
     out = tmp_path / "sub" / "config.yaml"
     override_main(["--config", str(DEFAULT_CONFIG), "--set", "seed=7", "--out", str(out)])
     assert yaml.safe_load(out.read_text())["seed"] == 7
+
+
+def test_the_ladder_reaches_above_the_budget_and_is_compared_lowest_first(tmp_path):
+    """Multiples above 1 are longer complete fine-tunes; the table's levels come sorted, so the
+    growth is measured from the longest (a dry run of the smoke DAG: 20 fine-tuning steps)."""
+    out = dry_run(tmp_path, "competence", override="report: {competence_fractions: [4.0, 0.5, 1.0]}\n")
+    counts = dict(re.findall(r"^(\w+)\s+(\d+)$", out, re.M))
+    assert counts["ladder_finetune"] == "4"  # 10 and 80 steps x pi0, PAMAE(pi0); 1.0 is the workflow's own
+    ladder = shells(out, "python -m pamae.common.config_override ")
+    assert sorted(re.findall(r"train\.finetune\.steps=(\d+)", " ".join(ladder))) == ["10", "10", "80", "80"]
+    (table,) = shells(out, "pamae competence ")
+    assert re.findall(r"--level (\d+) ", table) == ["10", "20", "80"]

@@ -150,7 +150,7 @@ def test_smoke_reports_have_the_papers_shape(smoke_run):
     }
     assert routing["PCP"].between(100 / 6, 100).all()
     assert (smoke_run / "results" / "smoke" / "methods" / "pamae_pi0" / "summary.csv").is_file()
-    # the ladder: a quarter, a half and all of the smoke scale's 20 fine-tuning steps
+    # the ladder: a quarter, a half, all and four times the smoke scale's 20 fine-tuning steps
     competence = pd.read_csv(reports / "competence.csv")
     assert competence["level"].tolist() == [5, 10, 20, 80]  # 0.25, 0.5, 1 and 4 x the 20 steps
     assert competence[["pi0_success", "pamae_success"]].apply(lambda c: c.between(0, 100)).all().all()
