@@ -124,6 +124,29 @@ def test_overlapping_seed_ranges_are_refused(tmp_path):
         load_config(path)
 
 
+def test_layouts_seeds_must_miss_the_trials_and_demos(tmp_path):
+    """A layout is the first frame of an episode seed: one that is a trial state would show the
+    grounding head the evaluation scene."""
+    config = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    path = tmp_path / "config.yaml"
+    trials = config["eval_seed_start"]
+    config["scales"]["cpu"]["data"]["layouts"] = {"count": 1000, "seed_start": trials - 10}
+    path.write_text(yaml.safe_dump(config))
+    with pytest.raises(
+        ConfigError,
+        match=rf"eval_seed_start \(env seeds {trials}..{trials + 99}\) and scales.cpu.data.layouts \(env"
+        rf" seeds {trials - 10}..{trials + 989}\) overlap",
+    ):
+        load_config(path)
+    config["scales"]["cpu"]["data"]["layouts"] = {"count": 1000, "seed_start": 300000}
+    config["scales"]["cpu"]["data"]["pretrain"]["layouts"] = {"count": 10, "seed_start": 500000}
+    path.write_text(yaml.safe_dump(config))
+    with pytest.raises(
+        ConfigError, match=r"scales.cpu.data.pretrain \(env seeds .*\) and scales.cpu.data.pretrain.layouts"
+    ):
+        load_config(path)
+
+
 # ----- defaults and the settings of a step ----------------------------------------------------
 
 

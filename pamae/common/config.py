@@ -129,7 +129,7 @@ def non_finite(node: Any, path: str = "") -> Iterator[tuple[str, float]]:
 
 def seed_ranges(config: dict, scale: str) -> dict[str, range]:
     """The env seeds each split of a scale can draw: demos (with their spare attempts), the
-    pretraining split's, and the evaluation trials of every training seed."""
+    pretraining split's, each split's layouts, and the evaluation trials of every training seed."""
     settings = config["scales"][scale]
     data, factor = settings["data"], settings["data"]["max_attempts_factor"]
 
@@ -143,6 +143,11 @@ def seed_ranges(config: dict, scale: str) -> dict[str, range]:
     ranges = {f"scales.{scale}.data": demos(data), "eval_seed_start": range(first, first + seeds * trials)}
     if "pretrain" in data:
         ranges[f"scales.{scale}.data.pretrain"] = demos(data["pretrain"])
+    splits = {f"scales.{scale}.data": data, f"scales.{scale}.data.pretrain": data.get("pretrain", {})}
+    for where, block in splits.items():
+        if "layouts" in block:  # a layout is an episode's first frame: a trial's would leak its scene
+            start, count = block["layouts"]["seed_start"], block["layouts"]["count"]
+            ranges[f"{where}.layouts"] = range(start, start + count)
     return ranges
 
 

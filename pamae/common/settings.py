@@ -167,14 +167,14 @@ def non_negative_int(text: str) -> int:
 
 
 def check_trial_seeds(config: dict, seed: int, trials: int, eval_seed_start: int) -> range:
-    """The env seeds of training seed `seed`'s trials; ConfigError where they meet a demo split's
-    (a trial state that is also a demo would measure memorization, not the policy)."""
+    """The env seeds of training seed `seed`'s trials; ConfigError where they meet a training
+    split's demos or layouts (a trial state trained on would measure memorization, not the policy)."""
     trial_seeds = range(eval_seed_start + seed * trials, eval_seed_start + (seed + 1) * trials)
-    for name, demos in seed_ranges(config, config["scale"]).items():
-        if name != "eval_seed_start" and trial_seeds.start < demos.stop and demos.start < trial_seeds.stop:
+    for name, split in seed_ranges(config, config["scale"]).items():
+        if name != "eval_seed_start" and trial_seeds.start < split.stop and split.start < trial_seeds.stop:
             raise ConfigError(
                 f"--seed {seed}: its trials' env seeds {trial_seeds.start}..{trial_seeds.stop - 1} overlap"
-                f" {name}'s demo seeds {demos.start}..{demos.stop - 1}"
+                f" {name}'s env seeds {split.start}..{split.stop - 1}"
             )
     return trial_seeds
 
