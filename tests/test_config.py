@@ -348,11 +348,11 @@ def test_a_step_reads_every_setting_its_flags_override(step, module):
 
 
 def test_collect_reads_every_setting_of_its_split():
-    from pamae.common.step_reads import settings_for
-    from pamae.data.collect import MAX_ATTEMPTS_FACTOR, SPLITS, split_settings
+    from pamae.common.step_reads import SPLIT_BLOCKS, settings_for
+    from pamae.data.collect import MAX_ATTEMPTS_FACTOR, split_settings
 
     loaded = load_config(DEFAULT_CONFIG, "smoke")
-    for split, block in SPLITS.items():
+    for split, block in SPLIT_BLOCKS.items():
         read = settings_for("collect", loaded, "smoke", split=split)
         keys = {s.path("smoke") for s in split_settings(block).values()} | {MAX_ATTEMPTS_FACTOR.path("smoke")}
         assert keys == set(read), split

@@ -97,7 +97,8 @@ _ORDERED = ("report.table1", "report.table2", "report.references", "methods.*.ki
 
 
 PRETRAINING = ("pretrain", "pretrain_privileged", "pi05_pretrain")
-_SPLIT_BLOCKS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}
+# a demo split (`--split` of collect and layouts, `split` here) -> its block of the config
+SPLIT_BLOCKS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}
 
 
 def settings_for(
@@ -111,7 +112,7 @@ def settings_for(
         keys.remove("scale.train.validation_episodes")
     values = {}
     for template in keys:
-        key = template.format(split=_SPLIT_BLOCKS.get(split or "demos"), method=method)
+        key = template.format(split=SPLIT_BLOCKS.get(split or "demos"), method=method)
         key = f"scales.{scale}.{key.removeprefix('scale.')}" if key.startswith("scale.") else key
         value = _read(config, key.split("."))
         values[key] = list(value.items()) if template in _ORDERED and isinstance(value, dict) else value

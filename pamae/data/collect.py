@@ -23,13 +23,12 @@ from tqdm import tqdm
 from pamae.common.atomic import check_replaceable
 from pamae.common.heap import frozen_heap
 from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
+from pamae.common.step_reads import SPLIT_BLOCKS
 from pamae.data.store import EXECUTED_ACTION_KEY, is_store
 from pamae.data.store_write import write_store
 from pamae.tasks import TASK_IDS, get_task, make_env
 from pamae.tasks.rollout import EpisodeRecord, run_expert_episode
 from pamae.tasks.sim import panda_osc_config
-
-SPLITS = {"demos": "scale.data", "pretrain": "scale.data.pretrain"}  # --split -> the config's block
 
 
 def split_settings(block: str) -> dict[str, Setting]:
@@ -183,7 +182,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, help=f"one of {', '.join(TASK_IDS)}")
     parser.add_argument(
         "--split",
-        choices=tuple(SPLITS),
+        choices=tuple(SPLIT_BLOCKS),
         default="demos",
         help="the config's demo split to collect (default demos)",
     )
@@ -198,7 +197,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    config, split = step_config(args, split_settings(SPLITS[args.split]))
+    config, split = step_config(args, split_settings(SPLIT_BLOCKS[args.split]))
     max_attempts = args.max_attempts
     if max_attempts is None:
         max_attempts = int(split["episodes"] * lookup(config, MAX_ATTEMPTS_FACTOR, args.config))

@@ -23,6 +23,7 @@ from tqdm import tqdm
 from pamae.common.atomic import atomic_file
 from pamae.common.features import GROUNDING_DIM, STATE_DIM
 from pamae.common.settings import Setting, add_config_arguments, lookup, step_config
+from pamae.common.step_reads import SPLIT_BLOCKS
 from pamae.data.tokenizer import WordTokenizer, words
 
 # array -> (what it holds, its shape after the layout axis; "S" is the image size)
@@ -170,12 +171,10 @@ def split_settings(block: str) -> dict[str, Setting]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pamae.data.collect import SPLITS
-
     add_config_arguments(parser, split_settings("scale.data<.pretrain>"))
     parser.add_argument(
         "--split",
-        choices=tuple(SPLITS),
+        choices=tuple(SPLIT_BLOCKS),
         default="demos",
         help="whose scenes: the layouts block and randomization of the config's demo split (default demos)",
     )
@@ -185,9 +184,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from pamae.data.collect import SPLITS
-
-    config, split = step_config(args, split_settings(SPLITS[args.split]))
+    config, split = step_config(args, split_settings(SPLIT_BLOCKS[args.split]))
     if split["count"] < 1:
         raise ValueError(f"--count must be positive, got {split['count']}")
     if args.out.exists() and not args.overwrite:
