@@ -54,8 +54,12 @@ def test_a_layouts_file_is_checked_against_the_run_it_trains(tmp_path):
         read_layouts(tmp_path / "none.npz", tokenizer, 8, 32)
     partial = tmp_path / "partial.npz"
     np.savez_compressed(partial, seeds=np.arange(3))
-    with pytest.raises(ValueError, match="no array 'instructions'"):
-        read_layouts(partial, tokenizer, 8, 32)
+    readers = (lambda path: read_layouts(path, tokenizer, 8, 32), lambda path: layouts_instructions([path]))
+    for read in readers:
+        with pytest.raises(ValueError, match=rf"{partial}: no array 'instructions'"):
+            read(partial)  # the vocabulary's reader checks the file as the training's does
+        with pytest.raises(FileNotFoundError, match="none.npz does not exist; run `pamae layouts`"):
+            read(tmp_path / "none.npz")
 
 
 def test_co_training_adds_the_layouts_grounding_loss_and_changes_the_backbone(tmp_path):

@@ -93,15 +93,7 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
     its shape, the stores' image size, and no instruction word the stores' vocabulary lacks (it
     would read as <unk>); errors name the file and the array."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"layouts file {path} does not exist; run `pamae layouts`")
-    with np.load(path, allow_pickle=False) as data:
-        arrays = {key: data[key] for key in (*LAYOUT_ARRAYS, "task") if key in data}
-    missing = [key for key in LAYOUT_ARRAYS if key not in arrays]
-    if missing:
-        raise ValueError(
-            f"{path}: no array {missing[0]!r} ({LAYOUT_ARRAYS[missing[0]][0]}); rerun `pamae layouts`"
-        )
+    arrays = _load_arrays(path)
     count = len(arrays["seeds"])
     for key, (what, tail) in LAYOUT_ARRAYS.items():
         shape = (count, *(image_size if d == "S" else d for d in tail))
@@ -125,18 +117,25 @@ def read_layouts(path: Path, tokenizer: WordTokenizer, max_tokens: int, image_si
 LAYOUT_TENSORS = ("images", "tokens", "state", "grounding")  # Layouts' per-layout tensors
 
 
+def _load_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every array of a layouts file (LAYOUT_ARRAYS, and "task" where written); the error names
+    the file and the first array it lacks."""
+    if not path.is_file():
+        raise FileNotFoundError(f"layouts file {path} does not exist; run `pamae layouts`")
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {key: data[key] for key in (*LAYOUT_ARRAYS, "task") if key in data}
+    missing = [key for key in LAYOUT_ARRAYS if key not in arrays]
+    if missing:
+        raise ValueError(
+            f"{path}: no array {missing[0]!r} ({LAYOUT_ARRAYS[missing[0]][0]}); rerun `pamae layouts`"
+        )
+    return arrays
+
+
 def layouts_instructions(paths: list[Path] | None) -> list[str]:
     """The instructions of layouts files (none for None), for a pretraining vocabulary: the
     layouts are training data, and a few demos need not use every word a task's instructions can."""
-    texts: list[str] = []
-    for path in paths or []:
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"layouts file {path} does not exist; run `pamae layouts`")
-        with np.load(path, allow_pickle=False) as data:
-            if "instructions" not in data:
-                raise ValueError(f"{path}: no array 'instructions'; rerun `pamae layouts`")
-            texts += [str(text) for text in data["instructions"]]
-    return texts
+    return [str(text) for path in paths or [] for text in _load_arrays(Path(path))["instructions"]]
 
 
 def read_layouts_files(
