@@ -3,16 +3,18 @@ on the same trial states, paired per episode: per task and pooled, success with 
 interval, the discordant pairs, exact McNemar p and the exact 80%-power MDE at the observed
 discordance (docs/references.md, "An external reference").
 
-    python docs/studies/act_compare.py ACT_DIR OTHER_DIR [METHOD ...]
+    python docs/studies/act_compare.py ACT_DIR OTHER_DIR [--execute E] [--methods METHOD ...]
     python docs/studies/act_compare.py docs/studies/act_lerobot docs/studies/grounding_protocol
+    python docs/studies/act_compare.py docs/studies/act_lerobot/e8 docs/studies/grounding_protocol --execute 8
 
-ACT_DIR holds TASK.parquet (method act_lerobot); OTHER_DIR METHOD_e2_TASK.parquet, the seed-0
-tables of the cpu protocol's fine-tunes at E = 2 (default pi0 and pamae_pi0).
+ACT_DIR holds TASK.parquet (method act_lerobot); OTHER_DIR METHOD_eE_TASK.parquet, the seed-0
+tables of the cpu protocol's fine-tunes re-planning every E actions (default 2; methods pi0 and
+pamae_pi0).
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 from pathlib import Path
 
 import pandas as pd
@@ -22,14 +24,14 @@ from pamae.reporting.metrics import mcnemar_exact, minimum_detectable_difference
 TASKS = ("cup_upright", "drawer_cycle", "lid_open", "shelf_insert", "table_cleaning")
 
 
-def paired(act_dir: Path, other_dir: Path, method: str) -> pd.DataFrame:
+def paired(act_dir: Path, other_dir: Path, method: str, execute: int) -> pd.DataFrame:
     """One row per trial state of the tasks ACT has a table for: both successes."""
     rows = []
     for task in TASKS:
         path = act_dir / f"{task}.parquet"
         if not path.exists():
             continue
-        act, other = pd.read_parquet(path), pd.read_parquet(other_dir / f"{method}_e2_{task}.parquet")
+        act, other = pd.read_parquet(path), pd.read_parquet(other_dir / f"{method}_e{execute}_{task}.parquet")
         if act["env_seed"].tolist() != other["env_seed"].tolist():
             raise ValueError(f"{path} and {method}'s {task} table are not of the same trial states")
         rows.append(pd.DataFrame({"task": task, "act": act["success"].to_numpy(), "other": other["success"]}))
@@ -51,9 +53,14 @@ def summary(table: pd.DataFrame) -> str:
 
 
 def main() -> None:
-    act_dir, other_dir = Path(sys.argv[1]), Path(sys.argv[2])
-    for method in sys.argv[3:] or ["pi0", "pamae_pi0"]:
-        table = paired(act_dir, other_dir, method)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("act_dir", type=Path)
+    parser.add_argument("other_dir", type=Path)
+    parser.add_argument("--execute", type=int, default=2, help="the other tables' E (default 2)")
+    parser.add_argument("--methods", nargs="+", default=["pi0", "pamae_pi0"])
+    args = parser.parse_args()
+    for method in args.methods:
+        table = paired(args.act_dir, args.other_dir, method, args.execute)
         for task, part in table.groupby("task"):
             print(f"ACT vs {method:10s} {task:15s} {summary(part)}")
         print(f"ACT vs {method:10s} {'all':15s} {summary(table)}")
