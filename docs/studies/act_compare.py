@@ -1,7 +1,8 @@
 """LeRobot's ACT (one per task, `docs/studies/act_all_tasks.sh`) against the protocol's policies
-on the same trial states, paired per episode: per task and pooled, success with its Wilson
-interval, the discordant pairs, exact McNemar p and the exact 80%-power MDE at the observed
-discordance (docs/references.md, "An external reference").
+on the same trial states, paired per episode by the reports' own rule
+(`pamae.reporting.claims.paired_comparison`): per task and pooled, both successes, ACT minus the
+other with its bootstrap 95% interval, the discordant pairs, exact McNemar p and the exact
+80%-power MDE (docs/references.md, "An external reference").
 
     python docs/studies/act_compare.py ACT_DIR OTHER_DIR [--execute E] [--methods METHOD ...]
     python docs/studies/act_compare.py docs/studies/act_lerobot docs/studies/grounding_protocol
@@ -19,36 +20,36 @@ from pathlib import Path
 
 import pandas as pd
 
-from pamae.reporting.metrics import mcnemar_exact, minimum_detectable_difference, wilson_interval
+from pamae.reporting.claims import paired_comparison
 
 TASKS = ("cup_upright", "drawer_cycle", "lid_open", "shelf_insert", "table_cleaning")
+ACT = "act_lerobot"
 
 
-def paired(act_dir: Path, other_dir: Path, method: str, execute: int) -> pd.DataFrame:
-    """One row per trial state of the tasks ACT has a table for: both successes."""
-    rows = []
+def episodes(act_dir: Path, other_dir: Path, method: str, execute: int) -> pd.DataFrame:
+    """ACT's and `method`'s episode tables of the tasks ACT has a table for, as one table."""
+    tables = []
     for task in TASKS:
         path = act_dir / f"{task}.parquet"
-        if not path.exists():
-            continue
-        act, other = pd.read_parquet(path), pd.read_parquet(other_dir / f"{method}_e{execute}_{task}.parquet")
-        if act["env_seed"].tolist() != other["env_seed"].tolist():
-            raise ValueError(f"{path} and {method}'s {task} table are not of the same trial states")
-        rows.append(pd.DataFrame({"task": task, "act": act["success"].to_numpy(), "other": other["success"]}))
-    if not rows:
+        if path.exists():
+            other = pd.read_parquet(other_dir / f"{method}_e{execute}_{task}.parquet")
+            tables += [pd.read_parquet(path).assign(method=ACT), other.assign(method=method)]
+    if not tables:
         raise FileNotFoundError(f"no TASK.parquet in {act_dir}")
-    return pd.concat(rows, ignore_index=True)
+    return pd.concat(tables, ignore_index=True)
 
 
-def summary(table: pd.DataFrame) -> str:
-    n, wins = len(table), int(table.act.sum())
-    low, high = wilson_interval(wins, n)
-    b, c = int((table.act & ~table.other).sum()), int((~table.act & table.other).sum())
-    mde = minimum_detectable_difference(n, (b + c) / n)
+def summary(table: pd.DataFrame, method: str) -> str:
+    comparison = paired_comparison(table, ACT, method)
+    if comparison is None:
+        raise ValueError(f"ACT and {method} share no trial state")
+    rates = table.groupby("method")["success"].mean()
+    low, high = 100 * comparison.ci_low, 100 * comparison.ci_high
     return (
-        f"ACT {100 * wins / n:5.1f} [{100 * low:.1f}, {100 * high:.1f}]"
-        f"  other {100 * table.other.mean():5.1f}"
-        f"  b={b:2d} c={c:2d} p={mcnemar_exact(b, c):.2g}  MDE {100 * mde:.1f}  (n={n})"
+        f"ACT {100 * rates[ACT]:5.1f}  {method} {100 * rates[method]:5.1f}  difference"
+        f" {100 * comparison.difference:+.1f} [{low:+.1f}, {high:+.1f}]"
+        f"  b={comparison.better_only:2d} c={comparison.worse_only:2d} p={comparison.p_value:.2g}"
+        f"  MDE {100 * comparison.mde:.1f}  (pairs {comparison.pairs})"
     )
 
 
@@ -60,10 +61,10 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["pi0", "pamae_pi0"])
     args = parser.parse_args()
     for method in args.methods:
-        table = paired(args.act_dir, args.other_dir, method, args.execute)
+        table = episodes(args.act_dir, args.other_dir, method, args.execute)
         for task, part in table.groupby("task"):
-            print(f"ACT vs {method:10s} {task:15s} {summary(part)}")
-        print(f"ACT vs {method:10s} {'all':15s} {summary(table)}")
+            print(f"ACT vs {method:10s} {task:15s} {summary(part, method)}")
+        print(f"ACT vs {method:10s} {'all':15s} {summary(table, method)}")
 
 
 if __name__ == "__main__":
